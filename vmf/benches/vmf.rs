@@ -1,0 +1,3 @@
+//! Criterion benches of the vmf crate (filled in below).
+
+fn main() {}
