@@ -1,0 +1,357 @@
+//! Mask -> 3-D points: back-projection with depth, intrinsics and confidence, the projective
+//! world transform, and outlier removal (statistical and small-cluster).
+
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+
+use nalgebra::{Matrix4, Point3, Vector4};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{MemoryError, Result};
+use crate::image::{FloatImage, Intrinsics, Mask};
+
+/// Parameters of [`backproject_mask`] and the filters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CloudParams {
+    /// Erode the mask by a `(2r+1)^2` square before back-projection: mask edges straddle depth
+    /// discontinuities ("flying pixels"). Default 2 px.
+    pub erode_radius: u32,
+    /// Pixels are sampled on a regular stride so that at most this many are back-projected
+    /// (a box needs a few thousand points, not 100k). Default 3000.
+    pub max_points: usize,
+    /// Statistical outlier removal: neighbours per point (open3d's `nb_neighbors`; default 10).
+    pub sor_neighbours: usize,
+    /// Statistical outlier removal: keep points whose mean neighbour distance is at most
+    /// `mean + std_ratio * std` (open3d's `std_ratio`; default 2.0).
+    pub sor_std_ratio: f64,
+    /// Small-cluster removal: voxel side as a multiple of the median sample spacing (default 3).
+    pub cluster_voxel_factor: f64,
+    /// Small-cluster removal: drop clusters smaller than this fraction of the largest (default 0.1).
+    pub min_cluster_fraction: f64,
+    /// A detection needs at least this many points after filtering (default 10).
+    pub min_points: usize,
+}
+
+impl Default for CloudParams {
+    fn default() -> Self {
+        Self {
+            erode_radius: 2,
+            max_points: 3000,
+            sor_neighbours: 10,
+            sor_std_ratio: 2.0,
+            cluster_voxel_factor: 3.0,
+            min_cluster_fraction: 0.1,
+            min_points: 10,
+        }
+    }
+}
+
+/// A back-projected detection: camera-frame and world-frame points (same order).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MaskCloud {
+    /// Points in the keyframe's camera frame.
+    pub camera: Vec<Point3<f64>>,
+    /// The same points in the world frame.
+    pub world: Vec<Point3<f64>>,
+}
+
+/// `dehomogenize(m * [p; 1])`, `None` when the result is not finite (w ~ 0 under SL(4)).
+#[inline]
+pub fn transform_point(m: &Matrix4<f64>, p: &Point3<f64>) -> Option<Point3<f64>> {
+    let h = m * Vector4::new(p.x, p.y, p.z, 1.0);
+    let q = Point3::new(h.x / h.w, h.y / h.w, h.z / h.w);
+    (q.x.is_finite() && q.y.is_finite() && q.z.is_finite() && h.w.abs() > 1e-12).then_some(q)
+}
+
+/// Back-projects the pixels of `mask` (eroded) with valid depth and confidence `>= threshold`,
+/// maps them to the world by `world_from_camera` (projectively), drops non-finite points and
+/// outliers. Pixel `(u, v)` at depth `d` becomes `X = ((u + o - cx) d / fx, (v + o - cy) d / fy, d)`
+/// with `o` the pixel-centre offset of `intrinsics`.
+pub fn backproject_mask(
+    mask: &Mask,
+    depth: &FloatImage,
+    confidence: Option<&FloatImage>,
+    threshold: f32,
+    intrinsics: &Intrinsics,
+    world_from_camera: &Matrix4<f64>,
+    params: &CloudParams,
+) -> Result<MaskCloud> {
+    let (w, h) = (intrinsics.width, intrinsics.height);
+    let n = intrinsics.pixel_count();
+    for (what, len, dims) in [
+        ("mask pixels", mask.data.len(), (mask.width, mask.height)),
+        (
+            "depth pixels",
+            depth.data.len(),
+            (depth.width, depth.height),
+        ),
+    ] {
+        if len != n || dims != (w, h) {
+            return Err(MemoryError::SizeMismatch {
+                what,
+                expected: n,
+                actual: len,
+            });
+        }
+    }
+    if let Some(c) = confidence
+        && (c.data.len() != n || (c.width, c.height) != (w, h))
+    {
+        return Err(MemoryError::SizeMismatch {
+            what: "confidence pixels",
+            expected: n,
+            actual: c.data.len(),
+        });
+    }
+    let m = mask.eroded(params.erode_radius);
+    let usable = |i: usize| {
+        m.data[i] && {
+            let d = depth.data[i];
+            d.is_finite() && d > 0.0 && confidence.is_none_or(|c| c.data[i] >= threshold)
+        }
+    };
+    let count = (0..n).filter(|&i| usable(i)).count();
+    if count == 0 {
+        return Ok(MaskCloud::default());
+    }
+    let stride = ((count as f64 / params.max_points.max(1) as f64)
+        .sqrt()
+        .ceil() as u32)
+        .max(1);
+    let mut camera = Vec::with_capacity(count.min(params.max_points * 2));
+    let mut world = Vec::with_capacity(camera.capacity());
+    // grid position of each sample (for the spacing estimate)
+    let gw = w.div_ceil(stride) as usize;
+    let mut slot = vec![u32::MAX; gw * h.div_ceil(stride) as usize];
+    for v in (0..h).step_by(stride as usize) {
+        for u in (0..w).step_by(stride as usize) {
+            let i = v as usize * w as usize + u as usize;
+            if !usable(i) {
+                continue;
+            }
+            let pc = intrinsics.backproject(u, v, f64::from(depth.data[i]));
+            if let Some(pw) = transform_point(world_from_camera, &pc) {
+                slot[(v / stride) as usize * gw + (u / stride) as usize] = world.len() as u32;
+                camera.push(pc);
+                world.push(pw);
+            }
+        }
+    }
+    // median world distance between grid-adjacent samples = sampling spacing
+    let mut gaps = Vec::new();
+    for (k, &s) in slot.iter().enumerate() {
+        if s == u32::MAX {
+            continue;
+        }
+        if (k + 1) % gw != 0 && slot[k + 1] != u32::MAX {
+            gaps.push((world[s as usize] - world[slot[k + 1] as usize]).norm());
+        }
+    }
+    let spacing = if gaps.is_empty() {
+        0.0
+    } else {
+        let mid = gaps.len() / 2;
+        *gaps.select_nth_unstable_by(mid, f64::total_cmp).1
+    };
+    let keep = filter_outliers(&world, spacing, params);
+    let mut cloud = MaskCloud::default();
+    for (i, k) in keep.iter().enumerate() {
+        if *k {
+            cloud.camera.push(camera[i]);
+            cloud.world.push(world[i]);
+        }
+    }
+    if cloud.world.len() < params.min_points {
+        return Ok(MaskCloud::default());
+    }
+    Ok(cloud)
+}
+
+/// Statistical then small-cluster outlier removal; `spacing` is the typical distance between
+/// neighbouring samples (0 disables both filters). Returns a keep flag per point.
+pub fn filter_outliers(points: &[Point3<f64>], spacing: f64, params: &CloudParams) -> Vec<bool> {
+    if !(spacing > 0.0) || points.len() <= params.sor_neighbours {
+        return vec![true; points.len()];
+    }
+    let mut keep = statistical_outliers(
+        points,
+        params.sor_neighbours,
+        params.sor_std_ratio,
+        2.0 * spacing,
+    );
+    let idx: Vec<usize> = (0..points.len()).filter(|&i| keep[i]).collect();
+    let sub: Vec<Point3<f64>> = idx.iter().map(|&i| points[i]).collect();
+    let ck = small_clusters(
+        &sub,
+        params.cluster_voxel_factor * spacing,
+        params.min_cluster_fraction,
+    );
+    for (j, &i) in idx.iter().enumerate() {
+        keep[i] = ck[j];
+    }
+    keep
+}
+
+/// Fast hasher for packed voxel keys (multiply-shift; keys are not adversarial).
+#[derive(Default, Clone, Copy)]
+pub(crate) struct VoxelHasher(u64);
+impl Hasher for VoxelHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+    fn write_u64(&mut self, k: u64) {
+        self.0 = (k ^ (k >> 29)).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+}
+type VoxelMap<V> = HashMap<u64, V, BuildHasherDefault<VoxelHasher>>;
+
+#[inline]
+fn voxel(p: &Point3<f64>, inv: f64) -> (i64, i64, i64) {
+    (
+        (p.x * inv).floor() as i64,
+        (p.y * inv).floor() as i64,
+        (p.z * inv).floor() as i64,
+    )
+}
+
+#[inline]
+fn pack(c: (i64, i64, i64)) -> u64 {
+    const M: i64 = (1 << 21) - 1;
+    ((c.0 & M) as u64) | (((c.1 & M) as u64) << 21) | (((c.2 & M) as u64) << 42)
+}
+
+/// Voxel grid: point indices grouped by voxel of side `cell`.
+struct Grid {
+    inv: f64,
+    cells: VoxelMap<Vec<u32>>,
+}
+
+impl Grid {
+    fn new(points: &[Point3<f64>], cell: f64) -> Self {
+        let inv = 1.0 / cell;
+        let mut cells: VoxelMap<Vec<u32>> = VoxelMap::default();
+        for (i, p) in points.iter().enumerate() {
+            cells.entry(pack(voxel(p, inv))).or_default().push(i as u32);
+        }
+        Self { inv, cells }
+    }
+}
+
+/// Statistical outlier removal (as open3d's `remove_statistical_outlier`): for each point the mean
+/// distance `m_i` to its `k` nearest neighbours (searched in the 27 voxels of side `cell` around it;
+/// exact for neighbours closer than `cell`), then keep `m_i <= mean(m) + std_ratio * std(m)`.
+/// Points with no neighbour in reach are outliers.
+pub fn statistical_outliers(
+    points: &[Point3<f64>],
+    k: usize,
+    std_ratio: f64,
+    cell: f64,
+) -> Vec<bool> {
+    let n = points.len();
+    if n == 0 || k == 0 || !(cell > 0.0) {
+        return vec![true; n];
+    }
+    let grid = Grid::new(points, cell);
+    let mut mean_d = vec![f64::INFINITY; n];
+    let mut cand: Vec<u32> = Vec::with_capacity(256);
+    let mut best: Vec<f64> = Vec::with_capacity(k + 1);
+    for (key, members) in &grid.cells {
+        let _ = key;
+        let c = voxel(&points[members[0] as usize], grid.inv);
+        cand.clear();
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(v) = grid.cells.get(&pack((c.0 + dx, c.1 + dy, c.2 + dz))) {
+                        cand.extend_from_slice(v);
+                    }
+                }
+            }
+        }
+        for &i in members {
+            let p = points[i as usize];
+            best.clear();
+            for &j in &cand {
+                if j == i {
+                    continue;
+                }
+                let d2 = (points[j as usize] - p).norm_squared();
+                if best.len() < k {
+                    let pos = best.partition_point(|&x| x <= d2);
+                    best.insert(pos, d2);
+                } else if d2 < best[k - 1] {
+                    best.pop();
+                    let pos = best.partition_point(|&x| x <= d2);
+                    best.insert(pos, d2);
+                }
+            }
+            if !best.is_empty() {
+                mean_d[i as usize] = best.iter().map(|d| d.sqrt()).sum::<f64>() / best.len() as f64;
+            }
+        }
+    }
+    let finite: Vec<f64> = mean_d.iter().copied().filter(|d| d.is_finite()).collect();
+    if finite.is_empty() {
+        return vec![false; n];
+    }
+    let mu = finite.iter().sum::<f64>() / finite.len() as f64;
+    let var = finite.iter().map(|d| (d - mu) * (d - mu)).sum::<f64>() / finite.len() as f64;
+    let limit = mu + std_ratio * var.sqrt();
+    mean_d.iter().map(|&d| d <= limit).collect()
+}
+
+/// Small-cluster removal: connected components of occupied voxels of side `cell` (26-neighbourhood);
+/// keeps the points of components holding at least `min_fraction` of the largest one's points.
+pub fn small_clusters(points: &[Point3<f64>], cell: f64, min_fraction: f64) -> Vec<bool> {
+    let n = points.len();
+    if n == 0 || !(cell > 0.0) {
+        return vec![true; n];
+    }
+    let grid = Grid::new(points, cell);
+    let keys: Vec<u64> = grid.cells.keys().copied().collect();
+    let index: VoxelMap<usize> = keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+    let mut comp = vec![usize::MAX; keys.len()];
+    let mut sizes: Vec<usize> = Vec::new();
+    let mut stack = Vec::new();
+    for start in 0..keys.len() {
+        if comp[start] != usize::MAX {
+            continue;
+        }
+        let id = sizes.len();
+        sizes.push(0);
+        comp[start] = id;
+        stack.push(start);
+        while let Some(c) = stack.pop() {
+            let members = &grid.cells[&keys[c]];
+            sizes[id] += members.len();
+            let v = voxel(&points[members[0] as usize], grid.inv);
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        if let Some(&nb) = index.get(&pack((v.0 + dx, v.1 + dy, v.2 + dz)))
+                            && comp[nb] == usize::MAX
+                        {
+                            comp[nb] = id;
+                            stack.push(nb);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let largest = sizes.iter().copied().max().unwrap_or(0) as f64;
+    let mut keep = vec![false; n];
+    for (c, key) in keys.iter().enumerate() {
+        if sizes[comp[c]] as f64 >= min_fraction * largest {
+            for &i in &grid.cells[key] {
+                keep[i as usize] = true;
+            }
+        }
+    }
+    keep
+}

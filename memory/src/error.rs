@@ -1,0 +1,116 @@
+//! The crate's one error type.
+
+use std::path::PathBuf;
+
+/// Boxed error returned by a model behind one of the crate's traits
+/// ([`crate::ImageEncoder`], [`crate::TextEncoder`], [`crate::Segmenter`]).
+pub type ModelError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// Everything that can go wrong in this crate. Bad input never corrupts what is already stored.
+#[derive(Debug, thiserror::Error)]
+pub enum MemoryError {
+    /// An operating-system I/O error on `path`.
+    #[error("I/O error on {path}: {source}")]
+    Io {
+        /// The file or folder involved.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A JSON document could not be read or written.
+    #[error("JSON error in {what}: {source}")]
+    Json {
+        /// What was being (de)serialized.
+        what: String,
+        /// The underlying error.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A YAML document (Clio tasks / predictions) could not be parsed.
+    #[error("YAML error in {what}: {source}")]
+    Yaml {
+        /// What was being parsed.
+        what: String,
+        /// The underlying error.
+        #[source]
+        source: serde_norway::Error,
+    },
+    /// A PNG could not be encoded or decoded.
+    #[error("PNG error in {path}: {message}")]
+    Png {
+        /// The file involved.
+        path: PathBuf,
+        /// The encoder's / decoder's message.
+        message: String,
+    },
+    /// Two sizes that must agree do not.
+    #[error("size mismatch in {what}: expected {expected}, got {actual}")]
+    SizeMismatch {
+        /// What was being checked.
+        what: &'static str,
+        /// The size required.
+        expected: usize,
+        /// The size given.
+        actual: usize,
+    },
+    /// A value that must be finite is NaN or infinite (or an embedding has zero norm).
+    #[error("non-finite or degenerate value in {what}")]
+    NonFinite {
+        /// What was being checked.
+        what: &'static str,
+    },
+    /// A parameter is outside its valid range.
+    #[error("invalid {what}: {message}")]
+    Invalid {
+        /// What was being checked.
+        what: &'static str,
+        /// Why it is invalid.
+        message: String,
+    },
+    /// A file ended before its declared content.
+    #[error("truncated file {path}: {message}")]
+    Truncated {
+        /// The file involved.
+        path: PathBuf,
+        /// What was missing.
+        message: String,
+    },
+    /// A file is not in the expected format or version.
+    #[error("bad format in {path}: {message}")]
+    Format {
+        /// The file involved.
+        path: PathBuf,
+        /// What was wrong.
+        message: String,
+    },
+    /// A map folder already exists where a new one was to be created.
+    #[error("map folder {0} already holds a memory")]
+    AlreadyExists(PathBuf),
+    /// A keyframe id that the store does not hold.
+    #[error("unknown keyframe {0}")]
+    UnknownKeyframe(u32),
+    /// A node id without a `world_from_node` transform.
+    #[error("unknown node {0}: no world_from_node transform set")]
+    UnknownNode(u64),
+    /// A model behind one of the traits failed.
+    #[error("model {model} failed: {source}")]
+    Model {
+        /// Which model (`"image encoder"`, `"text encoder"`, `"segmenter"`).
+        model: &'static str,
+        /// Its error.
+        #[source]
+        source: ModelError,
+    },
+    /// The metric has no ground truth to divide by.
+    #[error("ground truth holds no boxes")]
+    EmptyGroundTruth,
+}
+
+/// Shorthand for results of this crate.
+pub type Result<T, E = MemoryError> = std::result::Result<T, E>;
+
+pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> MemoryError {
+    let path = path.into();
+    move |source| MemoryError::Io { path, source }
+}

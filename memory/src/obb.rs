@@ -1,0 +1,380 @@
+//! Oriented boxes: PCA and tight minimal-volume fits, containment, and the exact volume of the
+//! intersection of two boxes (hence their volumetric IoU).
+
+use nalgebra::{Matrix3, Point2, Point3, SymmetricEigen, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// An oriented box: `world_from_box = [rotation | center]`, full side lengths `extents`
+/// (Clio's and open3d's `extent` convention: full lengths, not half).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OrientedBox {
+    /// Centre in world coordinates.
+    pub center: Point3<f64>,
+    /// Rotation whose columns are the box axes in world coordinates (det +1).
+    pub rotation: Matrix3<f64>,
+    /// Full side lengths along the three axes.
+    pub extents: Vector3<f64>,
+}
+
+/// How to fit a box to a point cloud.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub enum BoxFit {
+    /// Axes = principal axes of the covariance (VGGT-SLAM's box).
+    Pca,
+    /// The smallest-volume box among: the PCA box, and for each candidate vertical axis (the
+    /// world up and each principal axis) the box whose footprint is the minimum-area rectangle of
+    /// the points projected on the plane normal to that axis (rotating calipers over the 2-D
+    /// convex hull; exact for a fixed vertical).
+    #[default]
+    MinVolume,
+}
+
+impl OrientedBox {
+    /// Axis-aligned box from centre and full extents.
+    pub fn axis_aligned(center: Point3<f64>, extents: Vector3<f64>) -> Self {
+        Self {
+            center,
+            rotation: Matrix3::identity(),
+            extents,
+        }
+    }
+
+    /// Volume `e_x e_y e_z`.
+    pub fn volume(&self) -> f64 {
+        self.extents.x * self.extents.y * self.extents.z
+    }
+
+    /// The 8 corners; corner `i` takes `+e_k/2` along axis `k` when bit `k` of `i` is set.
+    pub fn corners(&self) -> [Point3<f64>; 8] {
+        let h = self.extents * 0.5;
+        std::array::from_fn(|i| {
+            let s = Vector3::new(
+                if i & 1 != 0 { h.x } else { -h.x },
+                if i & 2 != 0 { h.y } else { -h.y },
+                if i & 4 != 0 { h.z } else { -h.z },
+            );
+            self.center + self.rotation * s
+        })
+    }
+
+    /// Whether `p` lies in the (closed) box.
+    pub fn contains(&self, p: &Point3<f64>) -> bool {
+        let l = self.rotation.transpose() * (p - self.center);
+        (0..3).all(|k| l[k].abs() <= 0.5 * self.extents[k])
+    }
+
+    /// The 6 half-spaces `n . x <= d` (outward unit normals).
+    pub fn halfspaces(&self) -> [(Vector3<f64>, f64); 6] {
+        std::array::from_fn(|i| {
+            let k = i / 2;
+            let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+            let n: Vector3<f64> = self.rotation.column(k) * sign;
+            (n, n.dot(&self.center.coords) + 0.5 * self.extents[k])
+        })
+    }
+
+    /// Exact volume of the intersection with `other` (a convex polytope).
+    ///
+    /// Its vertices are the corners of each box inside the other and the crossings of each box's
+    /// 12 edges with the other's 6 face planes; each of the 12 (deduplicated) planes bounds a face
+    /// formed by the vertices on it, and `V = 1/3 sum_f (d_f - n_f . r) A_f` (divergence theorem about
+    /// a reference point `r`).
+    pub fn intersection_volume(&self, other: &OrientedBox) -> f64 {
+        if !(self.volume() > 0.0 && other.volume() > 0.0) {
+            return 0.0;
+        }
+        // quick reject by bounding spheres
+        let ra = 0.5 * self.extents.norm();
+        let rb = 0.5 * other.extents.norm();
+        if (self.center - other.center).norm() > ra + rb {
+            return 0.0;
+        }
+        let scale = self.extents.amax().max(other.extents.amax());
+        let tol = 1e-9 * scale;
+        let ha = self.halfspaces();
+        let hb = other.halfspaces();
+        let inside = |p: &Point3<f64>, hs: &[(Vector3<f64>, f64); 6]| {
+            hs.iter().all(|(n, d)| n.dot(&p.coords) <= d + tol)
+        };
+        let ca = self.corners();
+        let cb = other.corners();
+        let mut verts: Vec<Point3<f64>> = Vec::with_capacity(64);
+        let push = |p: Point3<f64>, verts: &mut Vec<Point3<f64>>| {
+            if !verts.iter().any(|q| (q - p).norm() <= 10.0 * tol) {
+                verts.push(p);
+            }
+        };
+        for p in &ca {
+            if inside(p, &hb) {
+                push(*p, &mut verts);
+            }
+        }
+        for p in &cb {
+            if inside(p, &ha) {
+                push(*p, &mut verts);
+            }
+        }
+        for (corners, planes, own) in [(&ca, &hb, &ha), (&cb, &ha, &hb)] {
+            for i in 0..8usize {
+                for bit in [1usize, 2, 4] {
+                    let j = i | bit;
+                    if j == i {
+                        continue;
+                    }
+                    let (p, q) = (corners[i], corners[j]);
+                    for (n, d) in planes.iter() {
+                        let fp = n.dot(&p.coords) - d;
+                        let fq = n.dot(&q.coords) - d;
+                        if (fp < 0.0) == (fq < 0.0) || fp == fq {
+                            continue;
+                        }
+                        let t = fp / (fp - fq);
+                        let x = p + (q - p) * t;
+                        if inside(&x, planes) && inside(&x, own) {
+                            push(x, &mut verts);
+                        }
+                    }
+                }
+            }
+        }
+        if verts.len() < 4 {
+            return 0.0;
+        }
+        let r = verts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / verts.len() as f64;
+        // deduplicate coincident planes (shared faces of the two boxes)
+        let mut planes: Vec<(Vector3<f64>, f64)> = Vec::with_capacity(12);
+        for (n, d) in ha.iter().chain(hb.iter()) {
+            if !planes
+                .iter()
+                .any(|(m, e)| (m - n).norm() < 1e-9 && (e - d).abs() <= tol)
+            {
+                planes.push((*n, *d));
+            }
+        }
+        let mut vol = 0.0;
+        let mut on: Vec<Point2<f64>> = Vec::with_capacity(16);
+        for (n, d) in &planes {
+            let (t1, t2) = plane_basis(n);
+            on.clear();
+            for p in &verts {
+                if (n.dot(&p.coords) - d).abs() <= 100.0 * tol {
+                    on.push(Point2::new(t1.dot(&p.coords), t2.dot(&p.coords)));
+                }
+            }
+            if on.len() < 3 {
+                continue;
+            }
+            let area = polygon_area_unordered(&mut on);
+            vol += (d - n.dot(&r)) * area;
+        }
+        (vol / 3.0).max(0.0)
+    }
+
+    /// Volumetric IoU `|A n B| / (|A| + |B| - |A n B|)` (0 when both are empty).
+    pub fn iou(&self, other: &OrientedBox) -> f64 {
+        let inter = self.intersection_volume(other);
+        let union = self.volume() + other.volume() - inter;
+        if union > 0.0 { inter / union } else { 0.0 }
+    }
+
+    /// Box from points by [`BoxFit`]; `up` is the world vertical (used by [`BoxFit::MinVolume`]).
+    /// Returns `None` for an empty cloud.
+    pub fn fit(points: &[Point3<f64>], fit: BoxFit, up: &Vector3<f64>) -> Option<Self> {
+        let pca = Self::fit_pca(points)?;
+        match fit {
+            BoxFit::Pca => Some(pca),
+            BoxFit::MinVolume => {
+                let mut best = pca;
+                let mut axes = vec![*up];
+                axes.extend((0..3).map(|k| pca.rotation.column(k).into_owned()));
+                for a in axes {
+                    if let Some(b) = Self::fit_with_vertical(points, &a)
+                        && b.volume() < best.volume() - 1e-15
+                    {
+                        best = b;
+                    }
+                }
+                Some(best)
+            }
+        }
+    }
+
+    /// PCA box: axes = eigenvectors of the covariance, extents = spread of the projections.
+    pub fn fit_pca(points: &[Point3<f64>]) -> Option<Self> {
+        if points.is_empty() {
+            return None;
+        }
+        let n = points.len() as f64;
+        let mean = points.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+        let mut cov = Matrix3::zeros();
+        for p in points {
+            let d = p.coords - mean;
+            cov += d * d.transpose();
+        }
+        cov /= n;
+        let eig = SymmetricEigen::new(cov);
+        // order axes by decreasing variance, right-handed
+        let mut idx = [0usize, 1, 2];
+        idx.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let mut r = Matrix3::from_columns(&[
+            eig.eigenvectors.column(idx[0]).into_owned(),
+            eig.eigenvectors.column(idx[1]).into_owned(),
+            eig.eigenvectors.column(idx[2]).into_owned(),
+        ]);
+        if r.determinant() < 0.0 {
+            let c = -r.column(2);
+            r.set_column(2, &c);
+        }
+        Some(Self::fit_in_frame(points, r))
+    }
+
+    /// Tightest box with one axis fixed to `vertical` (rotating calipers on the projected hull).
+    pub fn fit_with_vertical(points: &[Point3<f64>], vertical: &Vector3<f64>) -> Option<Self> {
+        let a = vertical.try_normalize(1e-12)?;
+        if points.is_empty() {
+            return None;
+        }
+        let (b1, b2) = plane_basis(&a);
+        let p2: Vec<Point2<f64>> = points
+            .iter()
+            .map(|p| Point2::new(b1.dot(&p.coords), b2.dot(&p.coords)))
+            .collect();
+        let hull = convex_hull_2d(p2);
+        let (dir, _) = min_area_rectangle(&hull);
+        let e1 = b1 * dir.x + b2 * dir.y;
+        let e2 = a.cross(&e1);
+        let r = Matrix3::from_columns(&[e1, e2, a]);
+        Some(Self::fit_in_frame(points, r))
+    }
+
+    /// Box with the given axes (columns of `r`) that tightly contains `points`.
+    fn fit_in_frame(points: &[Point3<f64>], r: Matrix3<f64>) -> Self {
+        let mut lo = Vector3::repeat(f64::INFINITY);
+        let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+        let rt = r.transpose();
+        for p in points {
+            let l = rt * p.coords;
+            lo = lo.inf(&l);
+            hi = hi.sup(&l);
+        }
+        let mid = (lo + hi) * 0.5;
+        Self {
+            center: Point3::from(r * mid),
+            rotation: r,
+            extents: hi - lo,
+        }
+    }
+
+    /// Applies a world-to-world transform given as a point map to the box's corners and refits a
+    /// box to them (exact for rigid motions; a tight approximation under Sim(3)/SL(4)).
+    pub fn refit_from_corners(
+        &self,
+        map: impl Fn(&Point3<f64>) -> Option<Point3<f64>>,
+    ) -> Option<Self> {
+        let pts: Vec<Point3<f64>> = self.corners().iter().filter_map(map).collect();
+        if pts.len() < 8 {
+            return None;
+        }
+        Self::fit_pca(&pts)
+    }
+}
+
+/// Orthonormal `(t1, t2)` spanning the plane normal to unit `n`.
+fn plane_basis(n: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let helper = if n.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let t1 = n.cross(&helper).normalize();
+    let t2 = n.cross(&t1);
+    (t1, t2)
+}
+
+/// Area of a convex polygon given as an unordered vertex set (sorted by angle about the centroid).
+fn polygon_area_unordered(pts: &mut [Point2<f64>]) -> f64 {
+    let c = pts
+        .iter()
+        .fold(nalgebra::Vector2::zeros(), |a, p| a + p.coords)
+        / pts.len() as f64;
+    pts.sort_by(|p, q| {
+        let ap = (p.y - c.y).atan2(p.x - c.x);
+        let aq = (q.y - c.y).atan2(q.x - c.x);
+        ap.total_cmp(&aq)
+    });
+    let mut a = 0.0;
+    for i in 0..pts.len() {
+        let p = pts[i];
+        let q = pts[(i + 1) % pts.len()];
+        a += p.x * q.y - q.x * p.y;
+    }
+    0.5 * a.abs()
+}
+
+/// Convex hull (Andrew's monotone chain), counter-clockwise, without collinear points.
+pub fn convex_hull_2d(mut pts: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
+    pts.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    pts.dedup();
+    if pts.len() < 3 {
+        return pts;
+    }
+    let cross = |o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>| {
+        (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
+    };
+    let mut hull: Vec<Point2<f64>> = Vec::with_capacity(2 * pts.len());
+    for p in pts.iter() {
+        while hull.len() >= 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0 {
+            hull.pop();
+        }
+        hull.push(*p);
+    }
+    let lower = hull.len() + 1;
+    for p in pts.iter().rev().skip(1) {
+        while hull.len() >= lower && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0 {
+            hull.pop();
+        }
+        hull.push(*p);
+    }
+    hull.pop();
+    hull
+}
+
+/// Minimum-area enclosing rectangle of a convex polygon (rotating calipers: one side is collinear
+/// with a hull edge). Returns the unit direction of that side and the area.
+pub fn min_area_rectangle(hull: &[Point2<f64>]) -> (nalgebra::Vector2<f64>, f64) {
+    let x = nalgebra::Vector2::x();
+    if hull.len() < 2 {
+        return (x, 0.0);
+    }
+    if hull.len() == 2 {
+        let d = hull[1] - hull[0];
+        return (d.try_normalize(1e-300).unwrap_or(x), 0.0);
+    }
+    let mut best = (x, f64::INFINITY);
+    for i in 0..hull.len() {
+        let d = hull[(i + 1) % hull.len()] - hull[i];
+        let Some(u) = d.try_normalize(1e-300) else {
+            continue;
+        };
+        let v = nalgebra::Vector2::new(-u.y, u.x);
+        let (mut lo_u, mut hi_u, mut lo_v, mut hi_v) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
+        for p in hull {
+            let a = u.dot(&p.coords);
+            let b = v.dot(&p.coords);
+            lo_u = lo_u.min(a);
+            hi_u = hi_u.max(a);
+            lo_v = lo_v.min(b);
+            hi_v = hi_v.max(b);
+        }
+        let area = (hi_u - lo_u) * (hi_v - lo_v);
+        if area < best.1 {
+            best = (u, area);
+        }
+    }
+    best
+}

@@ -1,0 +1,541 @@
+//! Object queries over the visual memory, and the cached memory (paper Sec. III-B).
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use nalgebra::{Matrix4, Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::cloud::{CloudParams, backproject_mask, transform_point};
+use crate::error::{MemoryError, Result};
+use crate::image::FloatImage;
+use crate::models::{ImageEncoder, Segmenter, TextEncoder};
+use crate::obb::{BoxFit, OrientedBox};
+use crate::store::{KeyframeId, KeyframeStore, NewKeyframe, NodeId, normalize_embedding};
+use crate::text::normalize_query;
+
+/// Parameters of the query loop. Defaults and where they come from are on each field.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct QueryConfig {
+    /// Masks scoring below this are dropped (SAM3's 0.5 threshold, DESIGN.md "Objects layer").
+    pub mask_score_threshold: f32,
+    /// Candidates are walked while `score >= best - (1 - ratio) |best|` (our choice: 0.9, the same
+    /// fraction Clio uses for precision; the paper states no value).
+    pub min_score_ratio: f32,
+    /// Stop after this many consecutive segmented candidates without a usable mask (paper: stop
+    /// when the segmenter finds nothing; 2 tolerates one keyframe that the encoder over-ranks).
+    pub max_consecutive_empty: usize,
+    /// Hard cap on segmenter calls per query (our choice: 24).
+    pub max_segmenter_calls: usize,
+    /// Back-projection and outlier parameters.
+    pub cloud: CloudParams,
+    /// Box fitting method.
+    pub box_fit: BoxFit,
+    /// World up (z-up, DESIGN.md "Conventions"), a candidate vertical for [`BoxFit::MinVolume`].
+    pub up: Vector3<f64>,
+    /// Two detections are the same instance when `|A n B| / min(|A|, |B|)` of their boxes is at
+    /// least this (our choice: 0.25).
+    pub fuse_overlap: f64,
+    /// Frustum check: a box sample at camera depth `z` counts as seen when the keyframe's depth at
+    /// its pixel is at least `z - margin`, `margin = half the largest extent + this` (metres).
+    pub occlusion_tolerance: f64,
+    /// Fused instances keep at most this many points (regular subsampling).
+    pub max_instance_points: usize,
+}
+
+impl Default for QueryConfig {
+    fn default() -> Self {
+        Self {
+            mask_score_threshold: 0.5,
+            min_score_ratio: 0.9,
+            max_consecutive_empty: 2,
+            max_segmenter_calls: 24,
+            cloud: CloudParams::default(),
+            box_fit: BoxFit::MinVolume,
+            up: Vector3::z(),
+            fuse_overlap: 0.25,
+            occlusion_tolerance: 0.05,
+            max_instance_points: 20_000,
+        }
+    }
+}
+
+/// Points of one instance seen in one keyframe, kept in the camera frame so the instance can be
+/// re-transformed when the keyframe's node moves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// Source keyframe.
+    pub keyframe: KeyframeId,
+    /// Its node.
+    pub node: NodeId,
+    /// Segmenter score of the mask.
+    pub mask_score: f32,
+    /// Text-image cosine of the keyframe.
+    pub similarity: f32,
+    /// Filtered points in the keyframe's camera frame.
+    pub camera_points: Vec<Point3<f64>>,
+}
+
+/// One object instance: dense points, oriented box and where it was seen.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectInstance {
+    /// Oriented box of `points`.
+    pub bbox: OrientedBox,
+    /// World points (fused over observations, subsampled to `max_instance_points`).
+    pub points: Vec<Point3<f64>>,
+    /// Best text-image similarity over its source keyframes (ranks instances, e.g. for Clio).
+    pub score: f32,
+    /// The keyframe observations fused into it.
+    pub observations: Vec<Observation>,
+}
+
+impl ObjectInstance {
+    /// Source keyframes.
+    pub fn keyframes(&self) -> impl Iterator<Item = KeyframeId> + '_ {
+        self.observations.iter().map(|o| o.keyframe)
+    }
+}
+
+/// The answer to an object query.
+#[derive(Debug, Clone, PartialEq)]
+pub enum QueryResult {
+    /// One or more instances, best-scoring keyframe first.
+    Found(Arc<[ObjectInstance]>),
+    /// No candidate keyframe yielded a mask: the concept is not in the scene.
+    NotPresent,
+}
+
+impl QueryResult {
+    /// Instances (empty for [`QueryResult::NotPresent`]).
+    pub fn instances(&self) -> &[ObjectInstance] {
+        match self {
+            QueryResult::Found(v) => v,
+            QueryResult::NotPresent => &[],
+        }
+    }
+}
+
+/// Counters of one query.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct QueryStats {
+    /// Candidates above the similarity cutoff.
+    pub candidates: usize,
+    /// Candidates skipped because they already see an object of this query.
+    pub skipped_seen: usize,
+    /// Candidates skipped because their node has no transform yet.
+    pub skipped_unposed: usize,
+    /// Segmenter calls.
+    pub segmenter_calls: usize,
+    /// Masks above the score threshold that gave points.
+    pub detections: usize,
+}
+
+/// A query's outcome.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QueryOutcome {
+    /// The normalized query (the cache key and the segmenter prompt).
+    pub query: String,
+    /// Found instances or "not present".
+    pub result: QueryResult,
+    /// Whether it came from the cache.
+    pub from_cache: bool,
+    /// Counters (zero on a cache hit).
+    pub stats: QueryStats,
+}
+
+#[derive(Debug, Clone)]
+struct CacheEntry {
+    result: QueryResult,
+    /// keyframe count when resolved ("not present" is re-asked once new keyframes arrive)
+    keyframes_seen: usize,
+}
+
+/// Keyframe visual memory + cached memory.
+#[derive(Debug)]
+pub struct ObjectMemory {
+    store: KeyframeStore,
+    config: QueryConfig,
+    cache: HashMap<String, CacheEntry>,
+}
+
+/// Candidates best first: indices with `score >= best - (1 - ratio) |best|`, sorted by score
+/// descending (ties by id). Returns the candidates and the best score.
+pub fn rank_candidates(scores: &[f32], min_score_ratio: f32) -> (Vec<KeyframeId>, f32) {
+    let best = scores
+        .iter()
+        .copied()
+        .filter(|s| s.is_finite())
+        .fold(f32::NEG_INFINITY, f32::max);
+    if !best.is_finite() {
+        return (Vec::new(), best);
+    }
+    let cutoff = best - (1.0 - min_score_ratio) * best.abs();
+    let mut c: Vec<KeyframeId> = (0..scores.len() as u32)
+        .filter(|&i| scores[i as usize] >= cutoff)
+        .collect();
+    c.sort_by(|&a, &b| {
+        scores[b as usize]
+            .total_cmp(&scores[a as usize])
+            .then(a.cmp(&b))
+    });
+    (c, best)
+}
+
+/// Whether the keyframe with `camera_from_world`, intrinsics and depth already sees `bbox`: its
+/// centre or one of its corners pulled halfway to the centre projects into the image, in front
+/// of the camera, and is not hidden behind nearer observed depth (`depth >= z - margin`; unknown
+/// depth does not hide).
+pub fn frustum_sees(
+    bbox: &OrientedBox,
+    camera_from_world: &Matrix4<f64>,
+    intrinsics: &crate::image::Intrinsics,
+    depth: Option<&FloatImage>,
+    occlusion_tolerance: f64,
+) -> bool {
+    let margin = 0.5 * bbox.extents.amax() + occlusion_tolerance;
+    let c = bbox.center;
+    let samples = std::iter::once(c).chain(bbox.corners().into_iter().map(|k| c + (k - c) * 0.5));
+    for s in samples {
+        let Some(p) = transform_point(camera_from_world, &s) else {
+            continue;
+        };
+        let Some((u, v)) = intrinsics.project_to_pixel(&p.coords) else {
+            continue;
+        };
+        match depth {
+            None => return true,
+            Some(d) => {
+                let obs = f64::from(d.at(u, v));
+                if !obs.is_finite() || obs >= p.z - margin {
+                    return true;
+                }
+            }
+        }
+    }
+    false
+}
+
+fn subsample<T: Clone>(v: Vec<T>, max: usize) -> Vec<T> {
+    if v.len() <= max || max == 0 {
+        return v;
+    }
+    let step = v.len().div_ceil(max);
+    v.into_iter().step_by(step).collect()
+}
+
+impl ObjectMemory {
+    /// Wraps a store.
+    pub fn new(store: KeyframeStore, config: QueryConfig) -> Self {
+        Self {
+            store,
+            config,
+            cache: HashMap::new(),
+        }
+    }
+
+    /// The store.
+    pub fn store(&self) -> &KeyframeStore {
+        &self.store
+    }
+
+    /// Mutable store access for inserts. Move nodes with [`Self::set_world_from_nodes`] instead,
+    /// so cached objects follow.
+    pub fn store_mut(&mut self) -> &mut KeyframeStore {
+        &mut self.store
+    }
+
+    /// Gives the store back.
+    pub fn into_store(self) -> KeyframeStore {
+        self.store
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &QueryConfig {
+        &self.config
+    }
+
+    /// Embeds `kf.image` with `encoder` (overwriting `kf.embedding`) and inserts it.
+    pub fn insert_keyframe(
+        &mut self,
+        mut kf: NewKeyframe,
+        encoder: &impl ImageEncoder,
+    ) -> Result<KeyframeId> {
+        kf.embedding = encoder
+            .encode_image(&kf.image)
+            .map_err(|source| MemoryError::Model {
+                model: "image encoder",
+                source,
+            })?;
+        self.store.insert(kf)
+    }
+
+    /// Cached result of a query (normalized first), if any and still valid.
+    pub fn cached(&self, text: &str) -> Option<QueryOutcome> {
+        let q = normalize_query(text);
+        let e = self.cache.get(&q)?;
+        if matches!(e.result, QueryResult::NotPresent) && e.keyframes_seen != self.store.len() {
+            return None;
+        }
+        Some(QueryOutcome {
+            query: q,
+            result: e.result.clone(),
+            from_cache: true,
+            stats: QueryStats::default(),
+        })
+    }
+
+    /// Normalized queries in the cache.
+    pub fn cached_queries(&self) -> impl Iterator<Item = &str> {
+        self.cache.keys().map(String::as_str)
+    }
+
+    /// Drops one cached query (normalized first); returns whether it was cached.
+    pub fn invalidate(&mut self, text: &str) -> bool {
+        self.cache.remove(&normalize_query(text)).is_some()
+    }
+
+    /// Moves nodes (e.g. after a loop closure) and re-transforms every cached object seen from a
+    /// moved node: its points are recomputed from the stored camera-frame points with the new
+    /// `world_from_node`, and its box refit.
+    pub fn set_world_from_nodes(&mut self, updates: &[(NodeId, Matrix4<f64>)]) -> Result<()> {
+        self.store.set_world_from_nodes(updates)?;
+        let moved: Vec<NodeId> = updates.iter().map(|(n, _)| *n).collect();
+        let cfg = self.config;
+        for entry in self.cache.values_mut() {
+            let QueryResult::Found(instances) = &entry.result else {
+                continue;
+            };
+            if !instances
+                .iter()
+                .any(|i| i.observations.iter().any(|o| moved.contains(&o.node)))
+            {
+                continue;
+            }
+            let mut updated = Vec::with_capacity(instances.len());
+            for inst in instances.iter() {
+                if inst.observations.iter().any(|o| moved.contains(&o.node)) {
+                    updated.push(build_instance(
+                        &self.store,
+                        inst.observations.clone(),
+                        &cfg,
+                    )?);
+                } else {
+                    updated.push(inst.clone());
+                }
+            }
+            entry.result = QueryResult::Found(updated.into());
+        }
+        Ok(())
+    }
+
+    /// Answers an object query: cache first, else the visual memory and the segmenter.
+    ///
+    /// Keyframes are ranked by cosine `<e_i, t>` with the text embedding `t`; candidates above
+    /// `best - (1 - ratio)|best|` are walked best first. A candidate whose frustum already sees an
+    /// instance of this query is skipped; otherwise the segmenter is called with the normalized
+    /// query; masks above the score threshold are back-projected, filtered and boxed, and fused
+    /// with an existing instance when their boxes overlap. The walk stops after
+    /// `max_consecutive_empty` segmented candidates without a detection or at the call cap. No
+    /// detection at all is [`QueryResult::NotPresent`].
+    pub fn query(
+        &mut self,
+        text: &str,
+        encoder: &impl TextEncoder,
+        segmenter: &impl Segmenter,
+    ) -> Result<QueryOutcome> {
+        if let Some(hit) = self.cached(text) {
+            return Ok(hit);
+        }
+        let q = normalize_query(text);
+        let mut t = encoder
+            .encode_text(&q)
+            .map_err(|source| MemoryError::Model {
+                model: "text encoder",
+                source,
+            })?;
+        if t.len() != self.store.dim() {
+            return Err(MemoryError::SizeMismatch {
+                what: "text embedding",
+                expected: self.store.dim(),
+                actual: t.len(),
+            });
+        }
+        normalize_embedding(&mut t, "text embedding")?;
+        let scores = crate::score::cosine_scores(self.store.embeddings(), self.store.dim(), &t);
+        let (result, stats) = self.resolve(&q, &scores, segmenter)?;
+        self.cache.insert(
+            q.clone(),
+            CacheEntry {
+                result: result.clone(),
+                keyframes_seen: self.store.len(),
+            },
+        );
+        Ok(QueryOutcome {
+            query: q,
+            result,
+            from_cache: false,
+            stats,
+        })
+    }
+
+    /// The candidate walk given the keyframe scores (no cache; public for benchmarks and tools).
+    pub fn resolve(
+        &self,
+        prompt: &str,
+        scores: &[f32],
+        segmenter: &impl Segmenter,
+    ) -> Result<(QueryResult, QueryStats)> {
+        let cfg = &self.config;
+        let (cands, _best) = rank_candidates(scores, cfg.min_score_ratio);
+        let mut stats = QueryStats {
+            candidates: cands.len(),
+            ..QueryStats::default()
+        };
+        let mut instances: Vec<ObjectInstance> = Vec::new();
+        let mut empty_run = 0usize;
+        for &c in &cands {
+            if stats.segmenter_calls >= cfg.max_segmenter_calls
+                || empty_run >= cfg.max_consecutive_empty
+            {
+                break;
+            }
+            let meta = self.store.keyframe(c)?;
+            let world_from_camera = match self.store.world_from_camera(c) {
+                Ok(m) => m,
+                Err(MemoryError::UnknownNode(_)) => {
+                    stats.skipped_unposed += 1;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            let Some(camera_from_world) = world_from_camera.try_inverse() else {
+                stats.skipped_unposed += 1;
+                continue;
+            };
+            let depth = self.store.load_depth(c)?;
+            if instances.iter().any(|i| {
+                frustum_sees(
+                    &i.bbox,
+                    &camera_from_world,
+                    &meta.intrinsics,
+                    Some(&depth),
+                    cfg.occlusion_tolerance,
+                )
+            }) {
+                stats.skipped_seen += 1;
+                continue;
+            }
+            let image = self.store.load_image(c)?;
+            let masks = segmenter
+                .segment(prompt, &image)
+                .map_err(|source| MemoryError::Model {
+                    model: "segmenter",
+                    source,
+                })?;
+            stats.segmenter_calls += 1;
+            let confidence = self.store.load_confidence(c)?;
+            let mut found = 0usize;
+            for m in masks.iter().filter(|m| m.score >= cfg.mask_score_threshold) {
+                let cloud = backproject_mask(
+                    &m.mask,
+                    &depth,
+                    confidence.as_ref(),
+                    meta.confidence_threshold,
+                    &meta.intrinsics,
+                    &world_from_camera,
+                    &cfg.cloud,
+                )?;
+                if cloud.world.is_empty() {
+                    continue;
+                }
+                found += 1;
+                let obs = Observation {
+                    keyframe: c,
+                    node: meta.node,
+                    mask_score: m.score,
+                    similarity: scores[c as usize],
+                    camera_points: cloud.camera,
+                };
+                let Some(bbox) = OrientedBox::fit(&cloud.world, cfg.box_fit, &cfg.up) else {
+                    continue;
+                };
+                let det = ObjectInstance {
+                    bbox,
+                    points: cloud.world,
+                    score: obs.similarity,
+                    observations: vec![obs],
+                };
+                self.fuse(&mut instances, det)?;
+            }
+            stats.detections += found;
+            if found == 0 {
+                empty_run += 1
+            } else {
+                empty_run = 0
+            }
+        }
+        if instances.is_empty() {
+            return Ok((QueryResult::NotPresent, stats));
+        }
+        instances.sort_by(|a, b| b.score.total_cmp(&a.score));
+        Ok((QueryResult::Found(instances.into()), stats))
+    }
+
+    /// Fuses `det` into the instance it overlaps most (if `>= fuse_overlap`), then keeps merging
+    /// while the grown instance overlaps another.
+    fn fuse(&self, instances: &mut Vec<ObjectInstance>, det: ObjectInstance) -> Result<()> {
+        let mut cur = det;
+        loop {
+            let mut best: Option<(usize, f64)> = None;
+            for (i, inst) in instances.iter().enumerate() {
+                let inter = inst.bbox.intersection_volume(&cur.bbox);
+                let denom = inst.bbox.volume().min(cur.bbox.volume());
+                let ov = if denom > 0.0 { inter / denom } else { 0.0 };
+                if ov >= self.config.fuse_overlap && best.is_none_or(|(_, b)| ov > b) {
+                    best = Some((i, ov));
+                }
+            }
+            let Some((i, _)) = best else {
+                instances.push(cur);
+                return Ok(());
+            };
+            let other = instances.swap_remove(i);
+            let mut obs = other.observations;
+            obs.extend(cur.observations);
+            cur = build_instance(&self.store, obs, &self.config)?;
+        }
+    }
+}
+
+/// Rebuilds an instance (world points and box) from its observations and the current node
+/// transforms.
+fn build_instance(
+    store: &KeyframeStore,
+    observations: Vec<Observation>,
+    cfg: &QueryConfig,
+) -> Result<ObjectInstance> {
+    let mut points = Vec::new();
+    for o in &observations {
+        let m = store.world_from_camera(o.keyframe)?;
+        points.extend(
+            o.camera_points
+                .iter()
+                .filter_map(|p| transform_point(&m, p)),
+        );
+    }
+    let points = subsample(points, cfg.max_instance_points);
+    let bbox = OrientedBox::fit(&points, cfg.box_fit, &cfg.up).ok_or(MemoryError::Invalid {
+        what: "object instance",
+        message: "no finite points after re-transform".into(),
+    })?;
+    let score = observations
+        .iter()
+        .map(|o| o.similarity)
+        .fold(f32::NEG_INFINITY, f32::max);
+    Ok(ObjectInstance {
+        bbox,
+        points,
+        score,
+        observations,
+    })
+}

@@ -1,0 +1,724 @@
+//! The keyframe store: one folder per map.
+//!
+//! ```text
+//! <map>/memory.json          version header {"format": "foundit-memory", "version": 1, "dim": D}
+//! <map>/keyframes.log        append-only log: 16-byte header, then one checksummed record per keyframe
+//!                            (metadata JSON + its L2-normalized embedding)
+//! <map>/nodes.json           world_from_node table (rewritten atomically when the optimizer moves nodes)
+//! <map>/kf/<id>/image.png    RGB8 keyframe image
+//! <map>/kf/<id>/depth.f32    depth (m, NaN = invalid), raw little-endian f32 + checksum
+//! <map>/kf/<id>/confidence.f32  depth confidence (optional)
+//! ```
+//!
+//! A keyframe is committed in three durable steps: its files are written and fsynced inside
+//! `kf/.tmp-<id>`, that folder is renamed to `kf/<id>` (and the parent fsynced), and finally its
+//! record is appended to the log and fsynced. The log is the commit point: on [`KeyframeStore::open`]
+//! a torn last record is cut off, and keyframe folders without a record (a crash between rename and
+//! append) or temporary folders are removed. Every keyframe whose `insert` returned is intact.
+//!
+//! Raw `f32` is used for depth and confidence instead of 16-bit PNG: it is exact (GFM depth is
+//! floating point; NaN marks invalid pixels), and reading 1.2 MB is faster than PNG decoding.
+//!
+//! The embedding matrix is loaded into one contiguous row-major `N x D` buffer (about 40 MB for
+//! 10,000 x 1024): the workspace denies `unsafe`, which memory-mapping would need, and the buffer
+//! is scored at memory bandwidth anyway.
+
+use std::collections::HashMap;
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Matrix4;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{MemoryError, Result, io_err};
+use crate::image::{FloatImage, Intrinsics, RgbImage};
+use crate::io::{
+    encode_float_image, encode_png_rgb, fnv1a64, open_append, read_all, read_float_image,
+    read_png_rgb, sync_dir, write_atomic, write_synced,
+};
+
+/// Index of a keyframe in its store (0, 1, 2, ... in insertion order).
+pub type KeyframeId = u32;
+/// Id of an optimizer node (a submap or keyframe node of the pose graph).
+pub type NodeId = u64;
+
+/// Store format version written in `memory.json` and the log header.
+pub const STORE_VERSION: u32 = 1;
+const FORMAT_NAME: &str = "foundit-memory";
+const LOG_MAGIC: &[u8; 8] = b"FITKFLOG";
+const RECORD_MAGIC: u32 = 0x4B46_5245;
+const HEADER_FILE: &str = "memory.json";
+const LOG_FILE: &str = "keyframes.log";
+const NODES_FILE: &str = "nodes.json";
+const KF_DIR: &str = "kf";
+/// Percentile of a keyframe's confidences used as its threshold when none is given (DESIGN.md
+/// "Geometric mapping": VGGT-SLAM keeps points above the 25th percentile).
+pub const DEFAULT_CONFIDENCE_PERCENTILE: f64 = 25.0;
+
+#[derive(Debug, Serialize, Deserialize)]
+struct Header {
+    format: String,
+    version: u32,
+    dim: usize,
+}
+
+/// What the store keeps in RAM about a keyframe (everything but pixels and embedding).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeyframeMeta {
+    /// Keyframe id.
+    pub id: KeyframeId,
+    /// Optimizer node the keyframe belongs to.
+    pub node: NodeId,
+    /// Camera intrinsics (with pixel convention).
+    pub intrinsics: Intrinsics,
+    /// `node_from_camera`, row-major 4x4 (identity when each keyframe is its own node).
+    pub node_from_camera: [f64; 16],
+    /// Pixels with confidence `>=` this are used for back-projection (ties kept, so a constant
+    /// confidence keeps every pixel).
+    pub confidence_threshold: f32,
+    /// Whether a confidence image is stored.
+    pub has_confidence: bool,
+}
+
+impl KeyframeMeta {
+    /// `node_from_camera` as a matrix.
+    pub fn node_from_camera(&self) -> Matrix4<f64> {
+        Matrix4::from_row_slice(&self.node_from_camera)
+    }
+}
+
+/// A keyframe to insert.
+#[derive(Debug, Clone)]
+pub struct NewKeyframe {
+    /// RGB image.
+    pub image: RgbImage,
+    /// Depth in metres along the optical axis (NaN / <= 0 invalid), same size as the image.
+    pub depth: FloatImage,
+    /// Depth confidence, same size as the image (None: every valid pixel is confident).
+    pub confidence: Option<FloatImage>,
+    /// Intrinsics; `width x height` must match the images.
+    pub intrinsics: Intrinsics,
+    /// Node the keyframe belongs to.
+    pub node: NodeId,
+    /// `node_from_camera` (identity when the keyframe is its own node).
+    pub node_from_camera: Matrix4<f64>,
+    /// Confidence threshold (None: the [`DEFAULT_CONFIDENCE_PERCENTILE`] of this keyframe).
+    pub confidence_threshold: Option<f32>,
+    /// Image embedding (any scale; L2-normalized on insert). Length must equal the store's `dim`.
+    pub embedding: Vec<f32>,
+}
+
+/// What [`KeyframeStore::open`] repaired after an interrupted write.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Recovery {
+    /// Bytes of a torn last log record cut off.
+    pub truncated_log_bytes: u64,
+    /// Keyframe folders (temporary or without a log record) removed.
+    pub removed_folders: usize,
+}
+
+/// The on-disk keyframe memory with its embedding matrix in RAM.
+#[derive(Debug)]
+pub struct KeyframeStore {
+    root: PathBuf,
+    dim: usize,
+    embeddings: Vec<f32>,
+    keyframes: Vec<KeyframeMeta>,
+    nodes: HashMap<NodeId, Matrix4<f64>>,
+    node_epoch: u64,
+    recovery: Recovery,
+    durable: bool,
+}
+
+/// L2-normalizes `v` in place; errors on non-finite values or zero norm.
+pub fn normalize_embedding(v: &mut [f32], what: &'static str) -> Result<()> {
+    let mut n2 = 0.0f64;
+    for &x in v.iter() {
+        if !x.is_finite() {
+            return Err(MemoryError::NonFinite { what });
+        }
+        n2 += f64::from(x) * f64::from(x);
+    }
+    if !(n2 > 0.0) || !n2.is_finite() {
+        return Err(MemoryError::NonFinite { what });
+    }
+    let inv = (1.0 / n2.sqrt()) as f32;
+    v.iter_mut().for_each(|x| *x *= inv);
+    Ok(())
+}
+
+/// `p`-th percentile (0..100, nearest rank on the sorted finite values); None if no finite value.
+pub fn percentile(values: &[f32], p: f64) -> Option<f32> {
+    let mut v: Vec<f32> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    let k = (((p / 100.0) * (v.len() - 1) as f64).round() as usize).min(v.len() - 1);
+    let (_, x, _) = v.select_nth_unstable_by(k, f32::total_cmp);
+    Some(*x)
+}
+
+fn check_matrix(m: &Matrix4<f64>, what: &'static str) -> Result<()> {
+    if !m.iter().all(|x| x.is_finite()) {
+        return Err(MemoryError::NonFinite { what });
+    }
+    if m.try_inverse().is_none() {
+        return Err(MemoryError::Invalid {
+            what,
+            message: "matrix is singular".into(),
+        });
+    }
+    Ok(())
+}
+
+fn kf_dir_name(id: KeyframeId) -> String {
+    format!("{id:08}")
+}
+
+#[derive(Serialize, Deserialize)]
+struct NodeEntry {
+    id: NodeId,
+    /// row-major 4x4
+    world_from_node: [f64; 16],
+}
+
+#[derive(Serialize, Deserialize)]
+struct NodesFile {
+    version: u32,
+    nodes: Vec<NodeEntry>,
+}
+
+impl KeyframeStore {
+    /// Creates a new map folder (the folder may exist but must not hold a memory).
+    pub fn create(root: impl AsRef<Path>, dim: usize) -> Result<Self> {
+        let root = root.as_ref().to_path_buf();
+        if dim == 0 {
+            return Err(MemoryError::Invalid {
+                what: "embedding dimension",
+                message: "0".into(),
+            });
+        }
+        fs::create_dir_all(&root).map_err(io_err(&root))?;
+        if root.join(HEADER_FILE).exists() {
+            return Err(MemoryError::AlreadyExists(root));
+        }
+        fs::create_dir_all(root.join(KF_DIR)).map_err(io_err(root.join(KF_DIR)))?;
+        let log = root.join(LOG_FILE);
+        write_atomic(&log, &log_header(dim), true)?;
+        let header = Header {
+            format: FORMAT_NAME.into(),
+            version: STORE_VERSION,
+            dim,
+        };
+        let json = serde_json::to_vec_pretty(&header).map_err(|source| MemoryError::Json {
+            what: HEADER_FILE.into(),
+            source,
+        })?;
+        // The header is written last: a folder without it is not a memory yet.
+        write_atomic(&root.join(HEADER_FILE), &json, true)?;
+        Ok(Self {
+            root,
+            dim,
+            embeddings: Vec::new(),
+            keyframes: Vec::new(),
+            nodes: HashMap::new(),
+            node_epoch: 0,
+            recovery: Recovery::default(),
+            durable: true,
+        })
+    }
+
+    /// Opens an existing map folder, repairing an interrupted write (see [`Self::recovery`]).
+    pub fn open(root: impl AsRef<Path>) -> Result<Self> {
+        let root = root.as_ref().to_path_buf();
+        let hpath = root.join(HEADER_FILE);
+        let header: Header =
+            serde_json::from_slice(&read_all(&hpath)?).map_err(|source| MemoryError::Json {
+                what: hpath.display().to_string(),
+                source,
+            })?;
+        if header.format != FORMAT_NAME || header.version != STORE_VERSION {
+            return Err(MemoryError::Format {
+                path: hpath,
+                message: format!(
+                    "format {} version {}, expected {FORMAT_NAME} {STORE_VERSION}",
+                    header.format, header.version
+                ),
+            });
+        }
+        let dim = header.dim;
+        let lpath = root.join(LOG_FILE);
+        let bytes = read_all(&lpath)?;
+        let (keyframes, embeddings, good_len) = parse_log(&lpath, &bytes, dim)?;
+        let mut recovery = Recovery::default();
+        if good_len < bytes.len() {
+            let f = fs::OpenOptions::new()
+                .write(true)
+                .open(&lpath)
+                .map_err(io_err(&lpath))?;
+            f.set_len(good_len as u64).map_err(io_err(&lpath))?;
+            f.sync_all().map_err(io_err(&lpath))?;
+            recovery.truncated_log_bytes = (bytes.len() - good_len) as u64;
+        }
+        // remove incomplete keyframe folders, check committed ones
+        let kf = root.join(KF_DIR);
+        for entry in fs::read_dir(&kf).map_err(io_err(&kf))? {
+            let entry = entry.map_err(io_err(&kf))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let committed = name
+                .parse::<u32>()
+                .ok()
+                .is_some_and(|id| (id as usize) < keyframes.len());
+            if !committed {
+                let p = entry.path();
+                if p.is_dir() {
+                    fs::remove_dir_all(&p)
+                } else {
+                    fs::remove_file(&p)
+                }
+                .map_err(io_err(&p))?;
+                recovery.removed_folders += 1;
+            }
+        }
+        if recovery.removed_folders > 0 {
+            sync_dir(&kf)?;
+        }
+        for m in &keyframes {
+            let d = kf.join(kf_dir_name(m.id));
+            if !d.join("depth.f32").exists() || !d.join("image.png").exists() {
+                return Err(MemoryError::Format {
+                    path: d,
+                    message: "committed keyframe lost its files".into(),
+                });
+            }
+        }
+        let npath = root.join(NODES_FILE);
+        let mut nodes = HashMap::new();
+        if npath.exists() {
+            let nf: NodesFile =
+                serde_json::from_slice(&read_all(&npath)?).map_err(|source| MemoryError::Json {
+                    what: npath.display().to_string(),
+                    source,
+                })?;
+            for n in nf.nodes {
+                nodes.insert(n.id, Matrix4::from_row_slice(&n.world_from_node));
+            }
+        }
+        // remove a stale nodes.json.tmp from an interrupted rewrite
+        let _ = fs::remove_file(root.join("nodes.json.tmp"));
+        Ok(Self {
+            root,
+            dim,
+            embeddings,
+            keyframes,
+            nodes,
+            node_epoch: 0,
+            recovery,
+            durable: true,
+        })
+    }
+
+    /// Opens `root` if it holds a memory, else creates one with `dim`.
+    pub fn open_or_create(root: impl AsRef<Path>, dim: usize) -> Result<Self> {
+        let root = root.as_ref();
+        if root.join(HEADER_FILE).exists() {
+            let s = Self::open(root)?;
+            if s.dim != dim {
+                return Err(MemoryError::SizeMismatch {
+                    what: "stored embedding dimension",
+                    expected: dim,
+                    actual: s.dim,
+                });
+            }
+            Ok(s)
+        } else {
+            Self::create(root, dim)
+        }
+    }
+
+    /// Turns fsync off (`false`) for bulk imports where a crash may lose the import, or back on
+    /// (default). Writes stay atomic (temp + rename) either way; only durability changes.
+    pub fn set_durable(&mut self, durable: bool) {
+        self.durable = durable;
+    }
+
+    /// What the last [`Self::open`] repaired.
+    pub fn recovery(&self) -> &Recovery {
+        &self.recovery
+    }
+
+    /// Map folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// Embedding dimension.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of keyframes.
+    pub fn len(&self) -> usize {
+        self.keyframes.len()
+    }
+
+    /// Whether the store holds no keyframe.
+    pub fn is_empty(&self) -> bool {
+        self.keyframes.is_empty()
+    }
+
+    /// Metadata of every keyframe, by id.
+    pub fn keyframes(&self) -> &[KeyframeMeta] {
+        &self.keyframes
+    }
+
+    /// Metadata of one keyframe.
+    pub fn keyframe(&self, id: KeyframeId) -> Result<&KeyframeMeta> {
+        self.keyframes
+            .get(id as usize)
+            .ok_or(MemoryError::UnknownKeyframe(id))
+    }
+
+    /// The contiguous row-major `len x dim` embedding matrix (rows L2-normalized).
+    pub fn embeddings(&self) -> &[f32] {
+        &self.embeddings
+    }
+
+    /// Embedding of one keyframe.
+    pub fn embedding(&self, id: KeyframeId) -> Result<&[f32]> {
+        let i = id as usize;
+        if i >= self.keyframes.len() {
+            return Err(MemoryError::UnknownKeyframe(id));
+        }
+        Ok(&self.embeddings[i * self.dim..(i + 1) * self.dim])
+    }
+
+    /// Inserts a keyframe durably and returns its id. Nothing is stored if validation fails.
+    pub fn insert(&mut self, kf: NewKeyframe) -> Result<KeyframeId> {
+        let NewKeyframe {
+            image,
+            depth,
+            confidence,
+            intrinsics,
+            node,
+            node_from_camera,
+            confidence_threshold,
+            mut embedding,
+        } = kf;
+        intrinsics.validate()?;
+        let n = intrinsics.pixel_count();
+        if embedding.len() != self.dim {
+            return Err(MemoryError::SizeMismatch {
+                what: "embedding",
+                expected: self.dim,
+                actual: embedding.len(),
+            });
+        }
+        normalize_embedding(&mut embedding, "keyframe embedding")?;
+        if (image.width, image.height) != (intrinsics.width, intrinsics.height) {
+            return Err(MemoryError::SizeMismatch {
+                what: "image pixels vs intrinsics",
+                expected: n,
+                actual: image.data.len() / 3,
+            });
+        }
+        if (depth.width, depth.height) != (intrinsics.width, intrinsics.height)
+            || depth.data.len() != n
+        {
+            return Err(MemoryError::SizeMismatch {
+                what: "depth pixels vs intrinsics",
+                expected: n,
+                actual: depth.data.len(),
+            });
+        }
+        if let Some(c) = &confidence
+            && ((c.width, c.height) != (intrinsics.width, intrinsics.height) || c.data.len() != n)
+        {
+            return Err(MemoryError::SizeMismatch {
+                what: "confidence pixels vs intrinsics",
+                expected: n,
+                actual: c.data.len(),
+            });
+        }
+        check_matrix(&node_from_camera, "node_from_camera")?;
+        // infinite depth is as invalid as NaN: store NaN so every reader sees one marker
+        let mut depth = depth;
+        depth.data.iter_mut().for_each(|d| {
+            if !(d.is_finite() && *d > 0.0) {
+                *d = f32::NAN;
+            }
+        });
+        let threshold = match (confidence_threshold, &confidence) {
+            (Some(t), _) if t.is_finite() => t,
+            (Some(_), _) => {
+                return Err(MemoryError::NonFinite {
+                    what: "confidence threshold",
+                });
+            }
+            (None, Some(c)) => {
+                percentile(&c.data, DEFAULT_CONFIDENCE_PERCENTILE).unwrap_or(f32::INFINITY)
+            }
+            (None, None) => f32::NEG_INFINITY,
+        };
+        let id = self.keyframes.len() as KeyframeId;
+        let kf_root = self.root.join(KF_DIR);
+        let tmp = kf_root.join(format!(".tmp-{}", kf_dir_name(id)));
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+        }
+        fs::create_dir(&tmp).map_err(io_err(&tmp))?;
+        let png_path = tmp.join("image.png");
+        write_synced(&png_path, &encode_png_rgb(&image, &png_path)?, self.durable)?;
+        write_synced(
+            &tmp.join("depth.f32"),
+            &encode_float_image(&depth),
+            self.durable,
+        )?;
+        if let Some(c) = &confidence {
+            write_synced(
+                &tmp.join("confidence.f32"),
+                &encode_float_image(c),
+                self.durable,
+            )?;
+        }
+        if self.durable {
+            sync_dir(&tmp)?;
+        }
+        let fin = kf_root.join(kf_dir_name(id));
+        if fin.exists() {
+            // left by a crash after rename but before the log append: not committed
+            fs::remove_dir_all(&fin).map_err(io_err(&fin))?;
+        }
+        fs::rename(&tmp, &fin).map_err(io_err(&fin))?;
+        if self.durable {
+            sync_dir(&kf_root)?;
+        }
+        let meta = KeyframeMeta {
+            id,
+            node,
+            intrinsics,
+            node_from_camera: row_major(&node_from_camera),
+            confidence_threshold: threshold,
+            has_confidence: confidence.is_some(),
+        };
+        let record = encode_record(&meta, &embedding)?;
+        let lpath = self.root.join(LOG_FILE);
+        let mut log = open_append(&lpath)?;
+        let before = log.metadata().map_err(io_err(&lpath))?.len();
+        let durable = self.durable;
+        let res = log
+            .write_all(&record)
+            .and_then(|_| if durable { log.sync_data() } else { Ok(()) });
+        if let Err(e) = res {
+            // never leave a torn record behind in a live store
+            let _ = log.set_len(before);
+            return Err(MemoryError::Io {
+                path: lpath,
+                source: e,
+            });
+        }
+        self.embeddings.extend_from_slice(&embedding);
+        self.keyframes.push(meta);
+        Ok(id)
+    }
+
+    /// Sets (or moves) the world transforms of nodes, e.g. after an optimizer run or loop closure,
+    /// and rewrites `nodes.json` atomically. Matrices are general invertible 4x4 (SE(3), Sim(3),
+    /// SL(4)); points map as `dehomogenize(world_from_node * [p; 1])`.
+    pub fn set_world_from_nodes(&mut self, updates: &[(NodeId, Matrix4<f64>)]) -> Result<()> {
+        for (_, m) in updates {
+            check_matrix(m, "world_from_node")?;
+        }
+        let mut nodes = self.nodes.clone();
+        for (id, m) in updates {
+            nodes.insert(*id, *m);
+        }
+        let mut entries: Vec<NodeEntry> = nodes
+            .iter()
+            .map(|(id, m)| NodeEntry {
+                id: *id,
+                world_from_node: row_major(m),
+            })
+            .collect();
+        entries.sort_by_key(|e| e.id);
+        let json = serde_json::to_vec(&NodesFile {
+            version: STORE_VERSION,
+            nodes: entries,
+        })
+        .map_err(|source| MemoryError::Json {
+            what: NODES_FILE.into(),
+            source,
+        })?;
+        write_atomic(&self.root.join(NODES_FILE), &json, self.durable)?;
+        self.nodes = nodes;
+        self.node_epoch += 1;
+        Ok(())
+    }
+
+    /// `world_from_node` of a node.
+    pub fn world_from_node(&self, node: NodeId) -> Result<Matrix4<f64>> {
+        self.nodes
+            .get(&node)
+            .copied()
+            .ok_or(MemoryError::UnknownNode(node))
+    }
+
+    /// `world_from_camera = world_from_node * node_from_camera` of a keyframe.
+    pub fn world_from_camera(&self, id: KeyframeId) -> Result<Matrix4<f64>> {
+        let m = self.keyframe(id)?;
+        Ok(self.world_from_node(m.node)? * m.node_from_camera())
+    }
+
+    /// Counter bumped by every [`Self::set_world_from_nodes`] (in this process).
+    pub fn node_epoch(&self) -> u64 {
+        self.node_epoch
+    }
+
+    fn kf_path(&self, id: KeyframeId, file: &str) -> Result<PathBuf> {
+        self.keyframe(id)?;
+        Ok(self.root.join(KF_DIR).join(kf_dir_name(id)).join(file))
+    }
+
+    /// Loads a keyframe's image from disk.
+    pub fn load_image(&self, id: KeyframeId) -> Result<RgbImage> {
+        read_png_rgb(&self.kf_path(id, "image.png")?)
+    }
+
+    /// Loads a keyframe's depth from disk (NaN = invalid).
+    pub fn load_depth(&self, id: KeyframeId) -> Result<FloatImage> {
+        read_float_image(&self.kf_path(id, "depth.f32")?)
+    }
+
+    /// Loads a keyframe's confidence (None if it was stored without one).
+    pub fn load_confidence(&self, id: KeyframeId) -> Result<Option<FloatImage>> {
+        if !self.keyframe(id)?.has_confidence {
+            return Ok(None);
+        }
+        read_float_image(&self.kf_path(id, "confidence.f32")?).map(Some)
+    }
+
+    /// Cosine scores of a query embedding against every keyframe (`scores[i] = <e_i, q / |q|>`).
+    pub fn scores(&self, query: &[f32]) -> Result<Vec<f32>> {
+        if query.len() != self.dim {
+            return Err(MemoryError::SizeMismatch {
+                what: "query embedding",
+                expected: self.dim,
+                actual: query.len(),
+            });
+        }
+        let mut q = query.to_vec();
+        normalize_embedding(&mut q, "query embedding")?;
+        Ok(crate::score::cosine_scores(&self.embeddings, self.dim, &q))
+    }
+}
+
+fn row_major(m: &Matrix4<f64>) -> [f64; 16] {
+    let mut a = [0.0; 16];
+    for r in 0..4 {
+        for c in 0..4 {
+            a[r * 4 + c] = m[(r, c)];
+        }
+    }
+    a
+}
+
+fn log_header(dim: usize) -> Vec<u8> {
+    let mut h = Vec::with_capacity(16);
+    h.extend_from_slice(LOG_MAGIC);
+    h.extend_from_slice(&STORE_VERSION.to_le_bytes());
+    h.extend_from_slice(&(dim as u32).to_le_bytes());
+    h
+}
+
+/// record: u32 magic, u32 id, u32 meta_len, meta JSON, dim x f32, u64 FNV-1a of all preceding bytes.
+fn encode_record(meta: &KeyframeMeta, emb: &[f32]) -> Result<Vec<u8>> {
+    let json = serde_json::to_vec(meta).map_err(|source| MemoryError::Json {
+        what: "keyframe record".into(),
+        source,
+    })?;
+    let mut r = Vec::with_capacity(12 + json.len() + emb.len() * 4 + 8);
+    r.extend_from_slice(&RECORD_MAGIC.to_le_bytes());
+    r.extend_from_slice(&meta.id.to_le_bytes());
+    r.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    r.extend_from_slice(&json);
+    for x in emb {
+        r.extend_from_slice(&x.to_le_bytes());
+    }
+    let sum = fnv1a64(&r);
+    r.extend_from_slice(&sum.to_le_bytes());
+    Ok(r)
+}
+
+fn u32_at(b: &[u8], at: usize) -> Option<u32> {
+    b.get(at..at + 4)
+        .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+}
+
+/// Parses the log; returns the committed records and the length of the valid prefix.
+fn parse_log(
+    path: &Path,
+    bytes: &[u8],
+    dim: usize,
+) -> Result<(Vec<KeyframeMeta>, Vec<f32>, usize)> {
+    if bytes.len() < 16 {
+        return Err(MemoryError::Truncated {
+            path: path.into(),
+            message: "log header".into(),
+        });
+    }
+    if &bytes[..8] != LOG_MAGIC || u32_at(bytes, 8) != Some(STORE_VERSION) {
+        return Err(MemoryError::Format {
+            path: path.into(),
+            message: "bad log magic or version".into(),
+        });
+    }
+    if u32_at(bytes, 12) != Some(dim as u32) {
+        return Err(MemoryError::Format {
+            path: path.into(),
+            message: "log dimension differs from header".into(),
+        });
+    }
+    let mut at = 16usize;
+    let mut metas = Vec::new();
+    let mut emb = Vec::new();
+    while let Some(magic) = u32_at(bytes, at) {
+        let (Some(id), Some(mlen)) = (u32_at(bytes, at + 4), u32_at(bytes, at + 8)) else {
+            break;
+        };
+        if magic != RECORD_MAGIC {
+            break;
+        }
+        let mstart = at + 12;
+        let estart = mstart + mlen as usize;
+        let sstart = estart + dim * 4;
+        let end = sstart + 8;
+        if end > bytes.len() {
+            break; // torn last record
+        }
+        let mut s = [0u8; 8];
+        s.copy_from_slice(&bytes[sstart..end]);
+        if fnv1a64(&bytes[at..sstart]) != u64::from_le_bytes(s) {
+            break;
+        }
+        let meta: KeyframeMeta =
+            serde_json::from_slice(&bytes[mstart..estart]).map_err(|source| MemoryError::Json {
+                what: format!("record {id} of {}", path.display()),
+                source,
+            })?;
+        if meta.id as usize != metas.len() || meta.id != id {
+            return Err(MemoryError::Format {
+                path: path.into(),
+                message: format!("record {} out of order", meta.id),
+            });
+        }
+        emb.extend(
+            bytes[estart..sstart]
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])),
+        );
+        metas.push(meta);
+        at = end;
+    }
+    Ok((metas, emb, at))
+}
