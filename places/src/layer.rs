@@ -1,0 +1,566 @@
+//! The places layer: candidate tiles of all submaps, their spatial hash, and the places graph.
+
+use std::collections::{BTreeSet, HashMap};
+
+use nalgebra::{Matrix4, Point3, Unit, Vector3};
+use petgraph::stable_graph::{NodeIndex, StableUnGraph};
+use petgraph::visit::EdgeRef;
+use serde::{Deserialize, Serialize};
+
+use crate::plane::Plane;
+use crate::tiles::{LocalTile, tile_submap};
+use crate::transform::{TileFrame, map_frame, validate};
+use crate::{Params, Place, PlaceId, PlacesError, SubmapId, SubmapObservation, UpdateSummary};
+
+/// The places graph: undirected, node weights [`Place`], edge weights the Euclidean distance between
+/// the two centres (metres). Node indices stay valid while their place exists (`StableGraph`), so
+/// petgraph algorithms (`dijkstra`, `connected_components`, BFS, ...) run on `&PlacesGraph` directly.
+pub type PlacesGraph = StableUnGraph<Place, f64>;
+
+/// One candidate tile (kept or pruned) of a submap.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct TileRecord {
+    pub local: LocalTile,
+    pub world: TileFrame,
+    pub node: Option<NodeIndex>,
+}
+
+/// One integrated submap.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct SubmapRecord {
+    pub id: SubmapId,
+    pub world_from_submap: Matrix4<f64>,
+    pub plane: Plane,
+    pub scale: f64,
+    pub tiles: Vec<TileRecord>,
+}
+
+/// A candidate tile as seen from outside (for metrics and visualization).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CandidateTile<'a> {
+    /// Place id the tile has (or would have).
+    pub id: PlaceId,
+    /// World frame: centre, axes, normal. The footprint is `centre + a u + b v`, `|a|, |b| <= n / 2`.
+    pub frame: &'a TileFrame,
+    /// Whether the tile is a place (not pruned).
+    pub kept: bool,
+}
+
+/// Packed tile reference `(submap order << 32) | tile index`; its order is the pruning priority.
+type TileRef = u64;
+
+fn pack(order: usize, tile: usize) -> TileRef {
+    ((order as u64) << 32) | tile as u64
+}
+fn unpack(r: TileRef) -> (usize, usize) {
+    ((r >> 32) as usize, (r & 0xffff_ffff) as usize)
+}
+
+/// Uniform-grid hash of tile centres (world).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct SpatialHash {
+    cell: f64,
+    map: HashMap<[i64; 3], Vec<TileRef>>,
+}
+
+impl SpatialHash {
+    fn new(cell: f64) -> Self {
+        SpatialHash {
+            cell,
+            map: HashMap::new(),
+        }
+    }
+    fn key(&self, p: &Point3<f64>) -> [i64; 3] {
+        [
+            (p.x / self.cell).floor() as i64,
+            (p.y / self.cell).floor() as i64,
+            (p.z / self.cell).floor() as i64,
+        ]
+    }
+    fn insert(&mut self, p: &Point3<f64>, r: TileRef) {
+        let k = self.key(p);
+        self.map.entry(k).or_default().push(r);
+    }
+    fn remove(&mut self, p: &Point3<f64>, r: TileRef) {
+        let k = self.key(p);
+        if let Some(v) = self.map.get_mut(&k) {
+            if let Some(pos) = v.iter().position(|&x| x == r) {
+                v.swap_remove(pos);
+            }
+            if v.is_empty() {
+                self.map.remove(&k);
+            }
+        }
+    }
+    /// Every reference in the cells that intersect the cube of half-side `radius` around `p`.
+    fn query(&self, p: &Point3<f64>, radius: f64, mut f: impl FnMut(TileRef)) {
+        let lo = self.key(&(p - Vector3::repeat(radius)));
+        let hi = self.key(&(p + Vector3::repeat(radius)));
+        for x in lo[0]..=hi[0] {
+            for y in lo[1]..=hi[1] {
+                for z in lo[2]..=hi[2] {
+                    if let Some(v) = self.map.get(&[x, y, z]) {
+                        for &r in v {
+                            f(r);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    fn collect(&self, p: &Point3<f64>, radius: f64) -> Vec<TileRef> {
+        let mut out = Vec::new();
+        self.query(p, radius, |r| out.push(r));
+        out
+    }
+}
+
+/// The traversable places layer (paper Sec. III-C). See the crate docs for the method.
+#[derive(Debug, Clone)]
+pub struct PlacesLayer {
+    pub(crate) params: Params,
+    pub(crate) submaps: Vec<SubmapRecord>,
+    pub(crate) order: HashMap<SubmapId, usize>,
+    pub(crate) graph: PlacesGraph,
+    pub(crate) hash: SpatialHash,
+}
+
+impl PlacesLayer {
+    /// An empty layer.
+    ///
+    /// # Errors
+    /// [`PlacesError::InvalidParams`] when `params` fails [`Params::validate`].
+    pub fn new(params: Params) -> Result<Self, PlacesError> {
+        params.validate()?;
+        let cell = params.edge_factor * params.tile_size;
+        Ok(PlacesLayer {
+            params,
+            submaps: Vec::new(),
+            order: HashMap::new(),
+            graph: PlacesGraph::default(),
+            hash: SpatialHash::new(cell),
+        })
+    }
+
+    /// The settings.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// The places graph (see [`PlacesGraph`]).
+    pub fn graph(&self) -> &PlacesGraph {
+        &self.graph
+    }
+
+    /// Number of places (graph nodes).
+    pub fn len(&self) -> usize {
+        self.graph.node_count()
+    }
+
+    /// Whether the layer has no places.
+    pub fn is_empty(&self) -> bool {
+        self.graph.node_count() == 0
+    }
+
+    /// Graph node of a place, if it exists (is not pruned).
+    pub fn node(&self, id: PlaceId) -> Option<NodeIndex> {
+        let &o = self.order.get(&id.submap)?;
+        self.submaps[o].tiles.get(id.tile as usize)?.node
+    }
+
+    /// The place with this id, if it exists.
+    pub fn place(&self, id: PlaceId) -> Option<&Place> {
+        self.node(id).and_then(|n| self.graph.node_weight(n))
+    }
+
+    /// All places.
+    pub fn places(&self) -> impl Iterator<Item = &Place> {
+        self.graph.node_weights()
+    }
+
+    /// Submap ids in integration order.
+    pub fn submap_ids(&self) -> impl Iterator<Item = SubmapId> + '_ {
+        self.submaps.iter().map(|s| s.id)
+    }
+
+    /// The current `world_from_submap` of a submap.
+    pub fn world_from_submap(&self, id: SubmapId) -> Option<&Matrix4<f64>> {
+        self.order
+            .get(&id)
+            .map(|&o| &self.submaps[o].world_from_submap)
+    }
+
+    /// The ground plane fitted for a submap (submap frame, normal pointing up).
+    pub fn ground_plane(&self, id: SubmapId) -> Option<&Plane> {
+        self.order.get(&id).map(|&o| &self.submaps[o].plane)
+    }
+
+    /// Every candidate tile (kept and pruned) of every submap, in priority order.
+    pub fn candidate_tiles(&self) -> impl Iterator<Item = CandidateTile<'_>> {
+        self.submaps.iter().flat_map(|s| {
+            s.tiles.iter().enumerate().map(move |(i, t)| CandidateTile {
+                id: PlaceId {
+                    submap: s.id,
+                    tile: i as u32,
+                },
+                frame: &t.world,
+                kept: t.node.is_some(),
+            })
+        })
+    }
+
+    /// Tiles the submap's ground points, filters them, merges them with earlier submaps' tiles and
+    /// forms edges. The layer is unchanged when an error is returned.
+    ///
+    /// # Errors
+    /// [`PlacesError::DuplicateSubmap`], [`PlacesError::InvalidTransform`], the plane-fit errors
+    /// (degenerate ground) and [`PlacesError::NonFinitePoint`].
+    pub fn integrate_submap(
+        &mut self,
+        id: SubmapId,
+        obs: &SubmapObservation<'_>,
+    ) -> Result<UpdateSummary, PlacesError> {
+        if self.order.contains_key(&id) {
+            return Err(PlacesError::DuplicateSubmap(id));
+        }
+        if self.submaps.len() >= u32::MAX as usize {
+            return Err(PlacesError::InvalidParams {
+                name: "submaps",
+                reason: "too many submaps".into(),
+            });
+        }
+        validate(&obs.world_from_submap, id)?;
+        let tiling = tile_submap(id, obs, &self.params)?;
+        let mut tiles = Vec::with_capacity(tiling.tiles.len());
+        for local in tiling.tiles {
+            let world = map_frame(&obs.world_from_submap, &local.frame).ok_or_else(|| {
+                PlacesError::InvalidTransform {
+                    submap: id,
+                    reason: "maps a tile to infinity".into(),
+                }
+            })?;
+            tiles.push(TileRecord {
+                local,
+                world,
+                node: None,
+            });
+        }
+        let order = self.submaps.len();
+        let n_tiles = tiles.len();
+        let mut changed = Vec::with_capacity(n_tiles);
+        let mut touched = Vec::with_capacity(n_tiles);
+        for (i, t) in tiles.iter().enumerate() {
+            let r = pack(order, i);
+            self.hash.insert(&t.world.centre, r);
+            changed.push(r);
+            touched.push(t.world.centre);
+        }
+        self.submaps.push(SubmapRecord {
+            id,
+            world_from_submap: obs.world_from_submap,
+            plane: tiling.plane,
+            scale: tiling.scale,
+            tiles,
+        });
+        self.order.insert(id, order);
+        let mut summary = self.reconcile(&changed, &[], &touched);
+        summary.tiles = n_tiles;
+        Ok(summary)
+    }
+
+    /// Applies new `world_from_submap` transforms (e.g. after a pose-graph optimization): the submaps'
+    /// tiles move rigidly (projectively) with them, pruning is re-evaluated near the old and new tile
+    /// positions, and edges are re-formed there; the rest of the graph is untouched. The result equals
+    /// a layer built from scratch with the new transforms. All updates are validated before any is
+    /// applied.
+    ///
+    /// # Errors
+    /// [`PlacesError::UnknownSubmap`], [`PlacesError::InvalidTransform`].
+    pub fn update_transforms<I>(&mut self, updates: I) -> Result<UpdateSummary, PlacesError>
+    where
+        I: IntoIterator<Item = (SubmapId, Matrix4<f64>)>,
+    {
+        let mut staged: Vec<(usize, Matrix4<f64>, Vec<TileFrame>)> = Vec::new();
+        for (id, h) in updates {
+            let &o = self.order.get(&id).ok_or(PlacesError::UnknownSubmap(id))?;
+            validate(&h, id)?;
+            let frames = self.submaps[o]
+                .tiles
+                .iter()
+                .map(|t| {
+                    map_frame(&h, &t.local.frame).ok_or_else(|| PlacesError::InvalidTransform {
+                        submap: id,
+                        reason: "maps a tile to infinity".into(),
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            staged.retain(|(so, _, _)| *so != o);
+            staged.push((o, h, frames));
+        }
+        let mut changed = Vec::new();
+        let mut touched = Vec::new();
+        for (o, h, frames) in staged {
+            self.submaps[o].world_from_submap = h;
+            for (i, f) in frames.into_iter().enumerate() {
+                let r = pack(o, i);
+                let old = self.submaps[o].tiles[i].world.centre;
+                self.hash.remove(&old, r);
+                self.hash.insert(&f.centre, r);
+                touched.push(old);
+                touched.push(f.centre);
+                self.submaps[o].tiles[i].world = f;
+                changed.push(r);
+            }
+        }
+        let n = changed.len();
+        let mut summary = self.reconcile(&changed, &touched, &touched);
+        summary.tiles = n;
+        Ok(summary)
+    }
+
+    fn tile(&self, r: TileRef) -> &TileRecord {
+        let (o, i) = unpack(r);
+        &self.submaps[o].tiles[i]
+    }
+
+    fn place_of(&self, r: TileRef) -> Place {
+        let (o, i) = unpack(r);
+        let s = &self.submaps[o];
+        let t = &s.tiles[i];
+        Place {
+            id: PlaceId {
+                submap: s.id,
+                tile: i as u32,
+            },
+            centre: t.world.centre,
+            normal: t.world.normal,
+            keyframes: t.local.keyframes.clone(),
+            submap: s.id,
+        }
+    }
+
+    fn overlap_radius(&self) -> f64 {
+        self.params.tile_size * std::f64::consts::SQRT_2 + self.params.step_height
+    }
+    fn support_radius(&self) -> f64 {
+        let p = &self.params;
+        (0.5 + p.support_tolerance) * p.tile_size * std::f64::consts::SQRT_2 + p.step_height
+    }
+    fn edge_radius(&self) -> f64 {
+        self.params.edge_factor * self.params.tile_size
+    }
+
+    /// Whether `t` survives pruning: no earlier kept tile on its level overlaps it by more than
+    /// `overlap_max` of a tile's area.
+    fn keeps(&self, t: TileRef) -> bool {
+        let me = self.tile(t).world;
+        let mut keep = true;
+        self.hash.query(&me.centre, self.overlap_radius(), |r| {
+            if keep && r < t && self.tile(r).node.is_some() {
+                let other = &self.tile(r).world;
+                if same_level(other, &me, self.params.step_height)
+                    && overlap(other, &me, self.params.tile_size) > self.params.overlap_max
+                {
+                    keep = false;
+                }
+            }
+        });
+        keep
+    }
+
+    /// Edge criterion (symmetric in `a`, `b`).
+    fn edge_length(&self, a: &TileFrame, b: &TileFrame) -> Option<f64> {
+        let d = (b.centre - a.centre).norm();
+        if d.is_nan() || d >= self.edge_radius() || !same_level(a, b, self.params.step_height) {
+            return None;
+        }
+        for t in [0.375, 0.5, 0.625] {
+            let p = a.centre + (b.centre - a.centre) * t;
+            if !self.supported(&p) {
+                return None;
+            }
+        }
+        Some(d)
+    }
+
+    fn supported(&self, p: &Point3<f64>) -> bool {
+        let half = (0.5 + self.params.support_tolerance) * self.params.tile_size;
+        let step = self.params.step_height;
+        let mut found = false;
+        self.hash.query(p, self.support_radius(), |r| {
+            if !found {
+                let f = &self.tile(r).world;
+                let q = p - f.centre;
+                if q.dot(&f.u).abs() <= half
+                    && q.dot(&f.v).abs() <= half
+                    && q.dot(&f.normal).abs() < step
+                {
+                    found = true;
+                }
+            }
+        });
+        found
+    }
+
+    /// Re-evaluates pruning status (`changed` plus tiles near `status_touched`, cascading in priority
+    /// order) and re-forms edges of changed tiles and of kept tiles near `edge_touched`.
+    fn reconcile(
+        &mut self,
+        changed: &[TileRef],
+        status_touched: &[Point3<f64>],
+        edge_touched: &[Point3<f64>],
+    ) -> UpdateSummary {
+        let ro = self.overlap_radius();
+        let mut dirty: BTreeSet<TileRef> = changed.iter().copied().collect();
+        for p in status_touched {
+            self.hash.query(p, ro, |r| {
+                dirty.insert(r);
+            });
+        }
+        let changed_set: BTreeSet<TileRef> = changed.iter().copied().collect();
+        let mut edge_dirty: BTreeSet<TileRef> = BTreeSet::new();
+        let mut status_checked = 0;
+        while let Some(t) = dirty.pop_first() {
+            status_checked += 1;
+            let keep = self.keeps(t);
+            let was = self.tile(t).node.is_some();
+            let (o, i) = unpack(t);
+            if keep != was {
+                if keep {
+                    let place = self.place_of(t);
+                    let n = self.graph.add_node(place);
+                    self.submaps[o].tiles[i].node = Some(n);
+                    edge_dirty.insert(t);
+                } else if let Some(n) = self.submaps[o].tiles[i].node.take() {
+                    self.graph.remove_node(n);
+                }
+                let c = self.tile(t).world.centre;
+                for r in self.hash.collect(&c, ro) {
+                    if r > t {
+                        dirty.insert(r);
+                    }
+                }
+            } else if keep && changed_set.contains(&t) {
+                let place = self.place_of(t);
+                if let Some(w) = self
+                    .tile(t)
+                    .node
+                    .and_then(|n| self.graph.node_weight_mut(n))
+                {
+                    *w = place;
+                }
+                edge_dirty.insert(t);
+            }
+        }
+        let rt = self.support_radius() + 0.625 * self.edge_radius();
+        for p in edge_touched {
+            self.hash.query(p, rt, |r| {
+                if self.tile(r).node.is_some() {
+                    edge_dirty.insert(r);
+                }
+            });
+        }
+        // Drop every edge of the dirty tiles, then re-form them.
+        for &t in &edge_dirty {
+            if let Some(n) = self.tile(t).node {
+                let edges: Vec<_> = self.graph.edges(n).map(|e| e.id()).collect();
+                for e in edges {
+                    self.graph.remove_edge(e);
+                }
+            }
+        }
+        let re = self.edge_radius();
+        let mut new_edges = Vec::new();
+        for &t in &edge_dirty {
+            let Some(na) = self.tile(t).node else {
+                continue;
+            };
+            let a = self.tile(t).world;
+            self.hash.query(&a.centre, re, |r| {
+                if r == t || (edge_dirty.contains(&r) && r < t) {
+                    return;
+                }
+                let rb = self.tile(r);
+                if let Some(nb) = rb.node
+                    && let Some(d) = self.edge_length(&a, &rb.world)
+                {
+                    new_edges.push((na, nb, d));
+                }
+            });
+        }
+        for (a, b, d) in new_edges {
+            self.graph.add_edge(a, b, d);
+        }
+        UpdateSummary {
+            tiles: changed.len(),
+            status_checked,
+            edges_reformed: edge_dirty.len(),
+            places: self.graph.node_count(),
+            edges: self.graph.edge_count(),
+        }
+    }
+
+    /// Rebuilds the spatial hash from the records (after loading).
+    pub(crate) fn rebuild_hash(&mut self) {
+        let mut hash = SpatialHash::new(self.params.edge_factor * self.params.tile_size);
+        for (o, s) in self.submaps.iter().enumerate() {
+            for (i, t) in s.tiles.iter().enumerate() {
+                hash.insert(&t.world.centre, pack(o, i));
+            }
+        }
+        self.hash = hash;
+    }
+
+    /// The place whose centre is nearest to `p` (Euclidean), or `None` for an empty layer.
+    pub fn nearest_place(&self, p: &Point3<f64>) -> Option<PlaceId> {
+        // Search growing cubes in the hash first; fall back to a scan.
+        let mut radius = self.edge_radius();
+        loop {
+            let cells_per_side = 2.0 * radius / self.hash.cell + 2.0;
+            if cells_per_side.powi(3) > self.hash.map.len() as f64 {
+                break;
+            }
+            let mut best: Option<(f64, PlaceId)> = None;
+            self.hash.query(p, radius, |r| {
+                let t = self.tile(r);
+                if let Some(n) = t.node {
+                    let d = (t.world.centre - p).norm();
+                    if d <= radius
+                        && best
+                            .is_none_or(|(bd, bid)| d < bd || (d == bd && self.graph[n].id < bid))
+                    {
+                        best = Some((d, self.graph[n].id));
+                    }
+                }
+            });
+            if let Some((_, id)) = best {
+                return Some(id);
+            }
+            radius *= 2.0;
+        }
+        self.graph
+            .node_weights()
+            .map(|w| ((w.centre - p).norm(), w.id))
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+            .map(|(_, id)| id)
+    }
+}
+
+/// Whether two tiles are on one level: `|(c_b - c_a) . n_bar| < step`, `n_bar` the mean normal.
+fn same_level(a: &TileFrame, b: &TileFrame, step: f64) -> bool {
+    let nbar = Unit::try_new(a.normal.into_inner() + b.normal.into_inner(), 1e-9);
+    match nbar {
+        Some(nb) => (b.centre - a.centre).dot(&nb).abs() < step,
+        None => false,
+    }
+}
+
+/// Area fraction of tile `b` overlapping tile `a`, with `b` taken as axis-aligned in `a`'s frame:
+/// `max(0, 1 - |du| / n) max(0, 1 - |dv| / n)` for the offset `(du, dv)` of `b` in `a`'s axes (exact
+/// for tiles of equal orientation, an approximation otherwise).
+fn overlap(a: &TileFrame, b: &TileFrame, n: f64) -> f64 {
+    let d = b.centre - a.centre;
+    let du = d.dot(&a.u).abs();
+    let dv = d.dot(&a.v).abs();
+    (1.0 - du / n).max(0.0) * (1.0 - dv / n).max(0.0)
+}
