@@ -1,0 +1,54 @@
+//! Optimizes a graph file (g2o SE3:QUAT, TORO EDGE3/VERTEX3, or SL(4)) and prints one JSON line.
+//!
+//! `cargo run --release -p sl4-graph --example optimize -- FILE [--out OUT] [--gauss-newton]`
+
+use sl4_graph::io::{read_graph, write_graph};
+use sl4_graph::problem::Problem;
+use sl4_graph::{LmParams, Method, Optimizer};
+use std::time::Instant;
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let mut file = None;
+    let mut out = None;
+    let mut params = LmParams::default();
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--out" => out = Some(args.next().ok_or("--out needs a file name")?),
+            "--gauss-newton" => params.method = Method::GaussNewton,
+            "-h" | "--help" => {
+                println!("usage: optimize FILE [--out OUT] [--gauss-newton]");
+                return Ok(());
+            }
+            _ if file.is_none() => file = Some(a),
+            _ => return Err(format!("unexpected argument `{a}`").into()),
+        }
+    }
+    let file = file.ok_or("usage: optimize FILE [--out OUT]")?;
+    let start = Instant::now();
+    let problem = Problem::from_file(read_graph(&file)?)?;
+    let mut opt = Optimizer::new(params);
+    let sol = opt.optimize(&problem.graph, problem.values.clone())?;
+    let seconds = start.elapsed().as_secs_f64();
+    println!(
+        "{{\"nodes\":{},\"factors\":{},\"initial_error\":{},\"final_error\":{},\"iterations\":{},\"seconds\":{},\"termination\":\"{:?}\"}}",
+        problem.values.len(),
+        problem.graph.len(),
+        sol.initial_error,
+        sol.final_error,
+        sol.iterations,
+        seconds,
+        sol.termination
+    );
+    if let Some(out) = out {
+        write_graph(out, &problem.file_with_values(&sol.values))?;
+    }
+    Ok(())
+}
