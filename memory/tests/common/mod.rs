@@ -16,7 +16,11 @@ pub fn python() -> PathBuf {
         return PathBuf::from(p);
     }
     let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv/bin/python"));
-    assert!(p.exists(), "peer interpreter {} missing: run ./setup.sh", p.display());
+    assert!(
+        p.exists(),
+        "peer interpreter {} missing: run ./setup.sh",
+        p.display()
+    );
     p
 }
 
@@ -32,9 +36,18 @@ pub fn run_peer(script: &str, args: &[&str], stdin: &str) -> String {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("peer failed to start: run ./setup.sh");
-    child.stdin.take().unwrap().write_all(stdin.as_bytes()).unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(stdin.as_bytes())
+        .unwrap();
     let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "peer {script} failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "peer {script} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8(out.stdout).unwrap()
 }
 
@@ -210,13 +223,19 @@ impl ImageEncoder for MockImage<'_> {
                 counts[p[0] as usize - 1] += 1;
             }
         }
-        let mut acc = normalize(word_vec("room", self.dim)).iter().map(|x| x * 0.3).collect::<Vec<f32>>();
+        let mut acc = normalize(word_vec("room", self.dim))
+            .iter()
+            .map(|x| x * 0.3)
+            .collect::<Vec<f32>>();
         for (i, c) in counts.iter().enumerate() {
             if *c == 0 {
                 continue;
             }
             let wgt = ((*c as f64) / n).sqrt() as f32;
-            for (a, b) in acc.iter_mut().zip(normalize(word_vec(self.world.boxes[i].class, self.dim))) {
+            for (a, b) in acc
+                .iter_mut()
+                .zip(normalize(word_vec(self.world.boxes[i].class, self.dim)))
+            {
                 *a += wgt * b;
             }
         }
@@ -238,9 +257,16 @@ impl Segmenter for MockSegmenter<'_> {
             if b.class != prompt {
                 continue;
             }
-            let data: Vec<bool> = image.data.chunks_exact(3).map(|p| p[1] == 200 && p[0] as usize == i + 1).collect();
+            let data: Vec<bool> = image
+                .data
+                .chunks_exact(3)
+                .map(|p| p[1] == 200 && p[0] as usize == i + 1)
+                .collect();
             if data.iter().filter(|&&x| x).count() >= self.min_pixels {
-                out.push(ScoredMask { mask: Mask::new(image.width, image.height, data)?, score: 0.9 });
+                out.push(ScoredMask {
+                    mask: Mask::new(image.width, image.height, data)?,
+                    score: 0.9,
+                });
             }
         }
         Ok(out)

@@ -1,0 +1,216 @@
+//! Oriented boxes: exact intersection volume vs scipy's HalfspaceIntersection + ConvexHull
+//! (tests/peers/obb_iou.py) to 1e-6, fit properties.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use memory::obb::{BoxFit, OrientedBox, convex_hull_2d, min_area_rectangle};
+use nalgebra::{Point2, Point3, Rotation3, Unit, Vector3};
+use proptest::prelude::*;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn random_box(rng: &mut ChaCha8Rng, spread: f64) -> OrientedBox {
+    let axis = Unit::new_normalize(Vector3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+    ));
+    let rot = Rotation3::from_axis_angle(&axis, rng.random_range(-3.14..3.14)).into_inner();
+    OrientedBox {
+        center: Point3::new(
+            rng.random_range(-spread..spread),
+            rng.random_range(-spread..spread),
+            rng.random_range(-spread..spread),
+        ),
+        rotation: rot,
+        extents: Vector3::new(
+            rng.random_range(0.1..1.5),
+            rng.random_range(0.1..1.5),
+            rng.random_range(0.1..1.5),
+        ),
+    }
+}
+
+fn box_json(b: &OrientedBox) -> serde_json::Value {
+    let r: Vec<f64> = (0..9).map(|i| b.rotation[(i / 3, i % 3)]).collect();
+    serde_json::json!({"center": [b.center.x, b.center.y, b.center.z], "rotation": r, "extents": [b.extents.x, b.extents.y, b.extents.z]})
+}
+
+#[test]
+fn intersection_matches_scipy_halfspace_peer() {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut pairs = Vec::new();
+    for i in 0..300 {
+        let a = random_box(&mut rng, 0.6);
+        let b = match i % 10 {
+            0 => a, // identical: coincident faces
+            1 => OrientedBox {
+                extents: a.extents * 0.5,
+                ..a
+            }, // nested
+            2 => OrientedBox {
+                center: a.center + a.rotation.column(0) * a.extents.x,
+                ..a
+            }, // touching face
+            3 => OrientedBox {
+                center: a.center + a.rotation.column(2) * 0.3 * a.extents.z,
+                ..a
+            }, // sliding along an axis
+            4 => OrientedBox::axis_aligned(a.center, a.extents), // axis-aligned vs rotated
+            _ => random_box(&mut rng, 0.6),
+        };
+        pairs.push((a, b));
+    }
+    // clearly disjoint
+    pairs.push((
+        OrientedBox::axis_aligned(Point3::origin(), Vector3::repeat(1.0)),
+        OrientedBox::axis_aligned(Point3::new(3.0, 0.0, 0.0), Vector3::repeat(1.0)),
+    ));
+    let input = serde_json::Value::Array(
+        pairs
+            .iter()
+            .map(|(a, b)| serde_json::json!([box_json(a), box_json(b)]))
+            .collect(),
+    );
+    let out: Vec<serde_json::Value> =
+        serde_json::from_str(&common::run_peer("obb_iou.py", &[], &input.to_string())).unwrap();
+    let mut worst = 0.0f64;
+    for ((a, b), o) in pairs.iter().zip(&out) {
+        let peer = o["inter"].as_f64().unwrap();
+        let ours = a.intersection_volume(b);
+        let err = (ours - peer).abs();
+        worst = worst.max(err);
+        assert!(
+            err <= 1e-6,
+            "intersection {ours} vs scipy {peer} for {a:?} {b:?}"
+        );
+        assert!((a.iou(b) - o["iou"].as_f64().unwrap()).abs() <= 1e-6);
+    }
+    eprintln!(
+        "max |intersection - scipy| over {} pairs: {worst:e}",
+        pairs.len()
+    );
+}
+
+#[test]
+fn known_volumes() {
+    let a = OrientedBox::axis_aligned(Point3::origin(), Vector3::repeat(2.0));
+    let b = OrientedBox::axis_aligned(Point3::new(1.0, 1.0, 1.0), Vector3::repeat(2.0));
+    assert!((a.intersection_volume(&b) - 1.0).abs() < 1e-12);
+    assert!((a.iou(&b) - 1.0 / 15.0).abs() < 1e-12);
+    // a cube rotated 45 degrees about z inside a bigger cube: its own volume
+    let r =
+        Rotation3::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_4).into_inner();
+    let c = OrientedBox {
+        center: Point3::origin(),
+        rotation: r,
+        extents: Vector3::repeat(1.0),
+    };
+    assert!((a.intersection_volume(&c) - 1.0).abs() < 1e-12);
+    // same cube vs unit cube: octagon prism, area 2 (sqrt2 - 1) * ... = 8 (sqrt2-1)/4 per unit height
+    let u = OrientedBox::axis_aligned(Point3::origin(), Vector3::repeat(1.0));
+    let oct = 2.0 * (2f64.sqrt() - 1.0);
+    assert!(
+        (u.intersection_volume(&c) - oct).abs() < 1e-12,
+        "{}",
+        u.intersection_volume(&c)
+    );
+}
+
+#[test]
+fn calipers_find_min_area_rectangle() {
+    // rotated rectangle 3 x 1: min area 3
+    let t = 0.4f64;
+    let pts: Vec<Point2<f64>> = [
+        (-1.5, -0.5),
+        (1.5, -0.5),
+        (1.5, 0.5),
+        (-1.5, 0.5),
+        (0.0, 0.0),
+        (1.0, 0.2),
+    ]
+    .iter()
+    .map(|&(x, y)| Point2::new(t.cos() * x - t.sin() * y, t.sin() * x + t.cos() * y))
+    .collect();
+    let hull = convex_hull_2d(pts);
+    assert_eq!(hull.len(), 4);
+    let (_, area) = min_area_rectangle(&hull);
+    assert!((area - 3.0).abs() < 1e-9);
+}
+
+fn cloud(seed: u64, n: usize) -> Vec<Point3<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let b = random_box(&mut rng, 2.0);
+    (0..n)
+        .map(|_| {
+            let l = Vector3::new(
+                rng.random_range(-0.5..0.5),
+                rng.random_range(-0.5..0.5),
+                rng.random_range(-0.5..0.5),
+            );
+            b.center + b.rotation * l.component_mul(&b.extents)
+        })
+        .collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+    #[test]
+    fn iou_is_symmetric_bounded_and_one_on_self(seed in 0u64..10_000) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let a = random_box(&mut rng, 0.5);
+        let b = random_box(&mut rng, 0.5);
+        let ab = a.iou(&b);
+        prop_assert!((ab - b.iou(&a)).abs() < 1e-9);
+        prop_assert!((0.0..=1.0 + 1e-12).contains(&ab));
+        prop_assert!((a.iou(&a) - 1.0).abs() < 1e-9);
+        prop_assert!(a.intersection_volume(&b) <= a.volume().min(b.volume()) + 1e-9);
+    }
+
+    #[test]
+    fn fitted_boxes_contain_points_and_min_volume_is_tighter(seed in 0u64..10_000) {
+        let pts = cloud(seed, 200);
+        let pca = OrientedBox::fit(&pts, BoxFit::Pca, &Vector3::z()).unwrap();
+        let tight = OrientedBox::fit(&pts, BoxFit::MinVolume, &Vector3::z()).unwrap();
+        let grown = |b: &OrientedBox| OrientedBox { extents: b.extents.add_scalar(1e-9), ..*b };
+        for p in &pts {
+            prop_assert!(grown(&pca).contains(p));
+            prop_assert!(grown(&tight).contains(p));
+        }
+        prop_assert!(tight.volume() <= pca.volume() + 1e-12);
+        prop_assert!((tight.rotation.determinant() - 1.0).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn min_volume_recovers_yawed_box_from_its_corners_and_faces() {
+    // points on the surface of a yawed, gravity-aligned 2 x 1 x 0.5 box: PCA may tilt, the tight
+    // fit with the world vertical recovers the true volume
+    let r = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.7).into_inner();
+    let b = OrientedBox {
+        center: Point3::new(1.0, 2.0, 0.25),
+        rotation: r,
+        extents: Vector3::new(2.0, 1.0, 0.5),
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut pts: Vec<Point3<f64>> = b.corners().to_vec();
+    for _ in 0..500 {
+        let mut l = Vector3::new(
+            rng.random_range(-0.5..0.5),
+            rng.random_range(-0.5..0.5),
+            rng.random_range(-0.5..0.5),
+        );
+        let k = rng.random_range(0..3usize);
+        l[k] = if rng.random_bool(0.5) { 0.5 } else { -0.5 };
+        pts.push(b.center + r * l.component_mul(&b.extents));
+    }
+    let tight = OrientedBox::fit(&pts, BoxFit::MinVolume, &Vector3::z()).unwrap();
+    assert!(
+        (tight.volume() - b.volume()).abs() < 1e-9,
+        "{} vs {}",
+        tight.volume(),
+        b.volume()
+    );
+    assert!(tight.iou(&b) > 1.0 - 1e-9);
+}
