@@ -16,7 +16,11 @@ fn random_box(rng: &mut ChaCha8Rng, spread: f64) -> OrientedBox {
         rng.random_range(-1.0..1.0),
         rng.random_range(-1.0..1.0),
     ));
-    let rot = Rotation3::from_axis_angle(&axis, rng.random_range(-3.14..3.14)).into_inner();
+    let rot = Rotation3::from_axis_angle(
+        &axis,
+        rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+    )
+    .into_inner();
     OrientedBox {
         center: Point3::new(
             rng.random_range(-spread..spread),
