@@ -1,0 +1,275 @@
+//! Closed-set room partition for a fixed vocabulary (paper Sec. IV-C, the HOV-SG adaptation).
+//!
+//! 1. Per category `c` with unit embedding `q_c`: scores `s_ic = kappa_i <mu_i, q_c>`, propagated
+//!    exactly as in a region query ([`crate::propagate`]), giving `x_ic`.
+//! 2. Per-category normalization (z-score over the observed places, `kappa_i > 0`):
+//!    `z_ic = (x_ic - mean_c) / std_c` (`z = 0` where `std_c = 0`), so that a category that
+//!    attracts every embedding does not suppress the others.
+//! 3. Each observed place takes `argmax_c z_ic`; places without observations (`kappa = 0`) take
+//!    the label of the nearest labelled place by multi-source BFS on the graph (queue seeded in
+//!    index order), so labels cover every place; a component with no observed place keeps its own
+//!    `argmax_c z_ic`.
+//! 4. Louvain ([`crate::louvain`]) on the places graph with edge weights
+//!    `w_ij = exp(-|z_i - z_j|^2 / (2 sigma^2))`, `sigma^2` = the median of `|z_i - z_j|^2` over
+//!    the edges (weights 1 if that median is 0): adjacent places that score the categories alike are
+//!    tightly bound.
+//! 5. Each community is labelled by its best category: `argmax_c` of the mean `z_ic` over its
+//!    observed places (over all its places if none is observed).
+//! 6. Rooms = connected components of places with the same final label, so fragments of one room
+//!    that Louvain split (it splits large uniform patches) and that got the same category are
+//!    combined back (the paper: "combines a fragmented room with the same category back into one").
+
+use std::collections::VecDeque;
+
+use petgraph::visit::{IntoEdgeReferences, IntoNeighbors, IntoNodeIdentifiers, NodeIndexable};
+
+use crate::csr::{Adjacency, WeightedAdjacency};
+use crate::error::RegionsError;
+use crate::louvain::louvain_adj;
+use crate::propagate::{PropagationParams, check_kappas, dot, normalized_query, propagate_adj};
+use crate::query::PlaceStat;
+
+/// Settings of the closed-set partition.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct PartitionParams {
+    /// Propagation of each category's scores.
+    pub propagation: PropagationParams,
+    /// Louvain resolution (default 1).
+    pub resolution: f64,
+    /// Louvain seed.
+    pub seed: u64,
+}
+
+impl Default for PartitionParams {
+    fn default() -> Self {
+        Self {
+            propagation: PropagationParams::default(),
+            resolution: 1.0,
+            seed: 0,
+        }
+    }
+}
+
+/// The closed-set partition. All per-place vectors are indexed by `to_index` (holes hold
+/// [`crate::louvain::NO_COMMUNITY`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Partition {
+    /// Final category of each place (its community's category).
+    pub labels: Vec<usize>,
+    /// Louvain community of each place.
+    pub communities: Vec<usize>,
+    /// Category of each community.
+    pub community_category: Vec<usize>,
+    /// Per-place best category after BFS fill (step 3), before Louvain.
+    pub initial_labels: Vec<usize>,
+    /// Normalized scores `z`, row-major `node_bound x categories`.
+    pub normalized: Vec<f64>,
+    /// The rooms (step 6), in order of their smallest place index.
+    pub rooms: Vec<Room>,
+}
+
+/// One room of the partition.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Room {
+    /// Its category (index into the vocabulary).
+    pub category: usize,
+    /// Its places (`to_index`, increasing).
+    pub places: Vec<usize>,
+}
+
+/// Partition the places graph into rooms of a fixed vocabulary (see the module docs).
+pub fn closed_set_partition<G>(
+    graph: G,
+    place_stats: &[PlaceStat],
+    categories: &[Vec<f32>],
+    params: &PartitionParams,
+) -> Result<Partition, RegionsError>
+where
+    G: IntoNodeIdentifiers + IntoNeighbors + IntoEdgeReferences + NodeIndexable,
+{
+    let adj = Adjacency::from_graph(graph);
+    let n = adj.bound();
+    if place_stats.len() != n {
+        return Err(RegionsError::LengthMismatch {
+            what: "place_stats",
+            expected: n,
+            got: place_stats.len(),
+        });
+    }
+    if categories.is_empty() {
+        return Err(RegionsError::Empty { what: "categories" });
+    }
+    let present: Vec<usize> = (0..n).filter(|&i| adj.present[i]).collect();
+    if present.is_empty() {
+        return Err(RegionsError::Empty { what: "graph" });
+    }
+    let dim = categories[0].len();
+    let queries = categories
+        .iter()
+        .map(|q| normalized_query(q, dim))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut kappas = vec![0.0; n];
+    for &i in &present {
+        if place_stats[i].mean.len() != dim {
+            return Err(RegionsError::LengthMismatch {
+                what: "place mean (category dimension)",
+                expected: dim,
+                got: place_stats[i].mean.len(),
+            });
+        }
+        kappas[i] = place_stats[i].kappa;
+    }
+    check_kappas(&kappas)?;
+    let k = categories.len();
+    let observed: Vec<bool> = (0..n).map(|i| adj.present[i] && kappas[i] > 0.0).collect();
+    let any_observed = observed.iter().any(|&o| o);
+    // Steps 1-2.
+    let mut z = vec![0.0; n * k];
+    for (c, q) in queries.iter().enumerate() {
+        let mut s = vec![0.0; n];
+        for &i in &present {
+            s[i] = kappas[i] * f64::from(dot(&place_stats[i].mean, q));
+        }
+        let x = propagate_adj(&adj, &s, &kappas, &params.propagation)?.values;
+        let basis: Vec<usize> = present
+            .iter()
+            .copied()
+            .filter(|&i| observed[i] || !any_observed)
+            .collect();
+        let mean = basis.iter().map(|&i| x[i]).sum::<f64>() / basis.len() as f64;
+        let var = basis.iter().map(|&i| (x[i] - mean).powi(2)).sum::<f64>() / basis.len() as f64;
+        let sd = var.sqrt();
+        for &i in &present {
+            z[i * k + c] = if sd > 0.0 { (x[i] - mean) / sd } else { 0.0 };
+        }
+    }
+    let argmax = |row: &[f64]| {
+        row.iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))
+            .map_or(0, |(c, _)| c)
+    };
+    // Step 3.
+    const NONE: usize = usize::MAX;
+    let mut initial = vec![NONE; n];
+    let mut queue = VecDeque::new();
+    for &i in &present {
+        if observed[i] {
+            initial[i] = argmax(&z[i * k..(i + 1) * k]);
+            queue.push_back(i);
+        }
+    }
+    while let Some(i) = queue.pop_front() {
+        for &j in adj.neighbors(i) {
+            if adj.present[j] && initial[j] == NONE {
+                initial[j] = initial[i];
+                queue.push_back(j);
+            }
+        }
+    }
+    for &i in &present {
+        if initial[i] == NONE {
+            initial[i] = argmax(&z[i * k..(i + 1) * k]);
+        }
+    }
+    // Step 4.
+    let mut edges = Vec::new();
+    for &i in &present {
+        for &j in adj.neighbors(i) {
+            if j > i {
+                let d2: f64 = (0..k).map(|c| (z[i * k + c] - z[j * k + c]).powi(2)).sum();
+                edges.push((i, j, d2));
+            }
+        }
+    }
+    let sigma2 = crate::propagate::median(edges.iter().map(|e| e.2).collect());
+    for e in edges.iter_mut() {
+        e.2 = if sigma2 > 0.0 {
+            (-e.2 / (2.0 * sigma2)).exp()
+        } else {
+            1.0
+        };
+    }
+    let wadj = WeightedAdjacency::from_edges(adj.present.clone(), &edges, vec![0.0; n]);
+    if !(params.resolution.is_finite() && params.resolution >= 0.0) {
+        return Err(RegionsError::InvalidParameter {
+            name: "resolution",
+            value: params.resolution,
+            why: "must be finite and >= 0",
+        });
+    }
+    let communities = louvain_adj(&wadj, params.resolution, params.seed);
+    // Step 5.
+    let ncomm = present
+        .iter()
+        .map(|&i| communities[i] + 1)
+        .max()
+        .unwrap_or(0);
+    let mut sums = vec![0.0; ncomm * k];
+    let mut counts = vec![0usize; ncomm];
+    let mut sums_all = vec![0.0; ncomm * k];
+    for &i in &present {
+        let c = communities[i];
+        for cat in 0..k {
+            sums_all[c * k + cat] += z[i * k + cat];
+            if observed[i] {
+                sums[c * k + cat] += z[i * k + cat];
+            }
+        }
+        counts[c] += usize::from(observed[i]);
+    }
+    let community_category: Vec<usize> = (0..ncomm)
+        .map(|c| {
+            let row = if counts[c] > 0 {
+                &sums[c * k..(c + 1) * k]
+            } else {
+                &sums_all[c * k..(c + 1) * k]
+            };
+            argmax(row)
+        })
+        .collect();
+    let labels: Vec<usize> = (0..n)
+        .map(|i| {
+            if adj.present[i] {
+                community_category[communities[i]]
+            } else {
+                NONE
+            }
+        })
+        .collect();
+    // Step 6.
+    let mut rooms = Vec::new();
+    let mut seen = vec![false; n];
+    for &s in &present {
+        if seen[s] {
+            continue;
+        }
+        seen[s] = true;
+        let mut stack = vec![s];
+        let mut places = Vec::new();
+        while let Some(i) = stack.pop() {
+            places.push(i);
+            for &j in adj.neighbors(i) {
+                if adj.present[j] && !seen[j] && labels[j] == labels[s] {
+                    seen[j] = true;
+                    stack.push(j);
+                }
+            }
+        }
+        places.sort_unstable();
+        rooms.push(Room {
+            category: labels[s],
+            places,
+        });
+    }
+    Ok(Partition {
+        rooms,
+        labels,
+        communities,
+        community_category,
+        initial_labels: initial,
+        normalized: z,
+    })
+}

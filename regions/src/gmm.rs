@@ -1,0 +1,439 @@
+//! Two-component one-dimensional Gaussian mixture, fitted by EM, and the in/out split it implies.
+//!
+//! # Model
+//! `p(x) = w_0 N(x; m_0, v_0) + w_1 N(x; m_1, v_1)` with `m_0 <= m_1`; component 1 (the higher mean)
+//! is "in region" (paper Sec. III-D).
+//!
+//! # Initialisation (deterministic)
+//! 1-D two-means (Lloyd) started from the threshold `t = mean(x)`: assign `x >= t` to the upper
+//! cluster, recompute the two cluster means, set `t` to their midpoint, repeat until the assignment
+//! stops changing. The hard labels then give the first M-step (exactly as scikit-learn's
+//! `init_params="kmeans"` turns k-means labels into initial parameters).
+//!
+//! # EM (scikit-learn's `GaussianMixture` algorithm, specialised to 1-D)
+//! E-step: `log r_ik = log w_k + log N(x_i; m_k, v_k) - logsumexp_k(...)`; lower bound
+//! `L = mean_i logsumexp_k(...)`. M-step: `n_k = sum_i r_ik + 10 eps`, `m_k = sum_i r_ik x_i / n_k`,
+//! `v_k = sum_i r_ik (x_i - m_k)^2 / n_k + reg_covar`, `w_k = n_k / sum n`. Stop when
+//! `|L_t - L_{t-1}| < tol` (the returned parameters are those of that last M-step), or after
+//! `max_iter` iterations (`converged = false`).
+//!
+//! # Threshold
+//! The point between the means where the two weighted densities (hence posteriors) are equal:
+//! the root of `log w_1 N(x; m_1, v_1) = log w_0 N(x; m_0, v_0)`, a quadratic in `x`. If no real
+//! root lies in `[m_0, m_1]` the real root nearest the midpoint is used; with no real root at all,
+//! the midpoint `(m_0 + m_1) / 2`. The split is monotone: `x` is in region iff `x >= threshold`
+//! (so the far tail of a wide lower component never counts as in region).
+//!
+//! # Degenerate inputs (documented behaviour)
+//! - empty input, or a non-finite value: an error.
+//! - a single value, or all values equal (spread `<= 4 eps * max|x|`): [`SplitKind::Constant`]:
+//!   both means equal that value, variances `reg_covar`, weights `(0, 1)`, threshold = the value,
+//!   so **every** sample is in region (nothing distinguishes them; the caller's minimum region size
+//!   decides whether such a region is kept).
+//! - exactly two distinct values: the two-means init separates them, EM keeps them apart with
+//!   variances `reg_covar`; the threshold lies strictly between them. Nothing special is needed.
+
+use crate::error::{RegionsError, check_finite};
+
+/// scikit-learn's default `reg_covar`, added to each variance in every M-step.
+pub const DEFAULT_REG_COVAR: f64 = 1e-6;
+/// Default tolerance on the change of the mean log-likelihood (scikit-learn's default `tol`).
+pub const DEFAULT_TOL: f64 = 1e-3;
+/// Default iteration cap (scikit-learn's default `max_iter`).
+pub const DEFAULT_MAX_ITER: usize = 100;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// EM settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct GmmParams {
+    /// Stop when the mean log-likelihood changes by less than this (default [`DEFAULT_TOL`]).
+    pub tol: f64,
+    /// Iteration cap (default [`DEFAULT_MAX_ITER`]).
+    pub max_iter: usize,
+    /// Added to each variance (default [`DEFAULT_REG_COVAR`]); keeps variances positive.
+    pub reg_covar: f64,
+}
+
+impl Default for GmmParams {
+    fn default() -> Self {
+        Self {
+            tol: DEFAULT_TOL,
+            max_iter: DEFAULT_MAX_ITER,
+            reg_covar: DEFAULT_REG_COVAR,
+        }
+    }
+}
+
+/// Parameters of a two-component mixture; index 0 has the lower mean.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Mixture {
+    /// Component means, `means[0] <= means[1]`.
+    pub means: [f64; 2],
+    /// Component variances (each `>= reg_covar`).
+    pub variances: [f64; 2],
+    /// Mixing weights, summing to 1.
+    pub weights: [f64; 2],
+}
+
+/// How the split was obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum SplitKind {
+    /// A genuine two-component fit.
+    TwoComponents,
+    /// All values equal (or a single value): everything is in region.
+    Constant,
+}
+
+/// Result of [`gmm_split`]: the fitted mixture and the in-region threshold.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Split {
+    /// The fitted mixture (component 1 = in region).
+    pub mixture: Mixture,
+    /// Values `>= threshold` are in region.
+    pub threshold: f64,
+    /// Final mean log-likelihood (scikit-learn's `lower_bound_`).
+    pub log_likelihood: f64,
+    /// EM iterations run.
+    pub iterations: usize,
+    /// Whether the tolerance was met within `max_iter`.
+    pub converged: bool,
+    /// Regular fit or degenerate input.
+    pub kind: SplitKind,
+}
+
+impl Split {
+    /// Component means (lower first).
+    pub fn means(&self) -> [f64; 2] {
+        self.mixture.means
+    }
+    /// Component variances.
+    pub fn variances(&self) -> [f64; 2] {
+        self.mixture.variances
+    }
+    /// Mixing weights.
+    pub fn weights(&self) -> [f64; 2] {
+        self.mixture.weights
+    }
+    /// Whether `x` falls in the region (upper) side.
+    pub fn in_region(&self, x: f64) -> bool {
+        x >= self.threshold
+    }
+}
+
+/// Fit the two-component mixture with default [`GmmParams`] and return the split.
+///
+/// ```
+/// let x = [0.1, 0.2, 0.15, 0.12, 2.0, 2.1, 1.9, 2.05];
+/// let s = regions::gmm_split(&x)?;
+/// assert!(s.means()[0] < 0.3 && s.means()[1] > 1.8);
+/// assert!(s.threshold > 0.2 && s.threshold < 1.9);
+/// # Ok::<(), regions::RegionsError>(())
+/// ```
+pub fn gmm_split(data: &[f64]) -> Result<Split, RegionsError> {
+    gmm_split_with(data, &GmmParams::default())
+}
+
+/// [`gmm_split`] with explicit EM settings.
+pub fn gmm_split_with(data: &[f64], params: &GmmParams) -> Result<Split, RegionsError> {
+    check_params(params)?;
+    if let Some(c) = constant_value(data)? {
+        return Ok(constant_split(c, params));
+    }
+    let init = gmm_init(data, params)?;
+    gmm_em(data, init, params)
+}
+
+fn check_params(p: &GmmParams) -> Result<(), RegionsError> {
+    if !(p.tol.is_finite() && p.tol >= 0.0) {
+        return Err(RegionsError::InvalidParameter {
+            name: "tol",
+            value: p.tol,
+            why: "must be finite and >= 0",
+        });
+    }
+    if !(p.reg_covar.is_finite() && p.reg_covar > 0.0) {
+        return Err(RegionsError::InvalidParameter {
+            name: "reg_covar",
+            value: p.reg_covar,
+            why: "must be finite and > 0",
+        });
+    }
+    Ok(())
+}
+
+/// `Some(v)` when the data are all (numerically) equal to `v`; errors on empty / non-finite input.
+fn constant_value(data: &[f64]) -> Result<Option<f64>, RegionsError> {
+    if data.is_empty() {
+        return Err(RegionsError::Empty { what: "gmm data" });
+    }
+    check_finite("gmm data", data)?;
+    let (lo, hi) = min_max(data);
+    let scale = lo.abs().max(hi.abs());
+    Ok(if hi - lo <= 4.0 * f64::EPSILON * scale {
+        Some(0.5 * (lo + hi))
+    } else {
+        None
+    })
+}
+
+fn min_max(data: &[f64]) -> (f64, f64) {
+    data.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        })
+}
+
+fn constant_split(c: f64, params: &GmmParams) -> Split {
+    Split {
+        mixture: Mixture {
+            means: [c, c],
+            variances: [params.reg_covar; 2],
+            weights: [0.0, 1.0],
+        },
+        threshold: c,
+        log_likelihood: -0.5 * (LN_2PI + params.reg_covar.ln()),
+        iterations: 0,
+        converged: true,
+        kind: SplitKind::Constant,
+    }
+}
+
+/// Deterministic initial mixture: 1-D two-means from the mean, then one M-step from the hard labels.
+///
+/// Errors on empty or non-finite data. On constant data both components coincide.
+pub fn gmm_init(data: &[f64], params: &GmmParams) -> Result<Mixture, RegionsError> {
+    check_params(params)?;
+    if let Some(c) = constant_value(data)? {
+        return Ok(constant_split(c, params).mixture);
+    }
+    let n = data.len() as f64;
+    let mut t = data.iter().sum::<f64>() / n;
+    let mut prev_count = usize::MAX;
+    for _ in 0..1000 {
+        let (mut s0, mut c0, mut s1, mut c1) = (0.0, 0usize, 0.0, 0usize);
+        for &x in data {
+            if x >= t {
+                s1 += x;
+                c1 += 1;
+            } else {
+                s0 += x;
+                c0 += 1;
+            }
+        }
+        if c0 == 0 || c1 == 0 {
+            break; // cannot happen for non-constant data with t = mean, kept as a guard
+        }
+        let nt = 0.5 * (s0 / c0 as f64 + s1 / c1 as f64);
+        if c1 == prev_count && nt == t {
+            break;
+        }
+        prev_count = c1;
+        t = nt;
+    }
+    // One M-step from hard labels (x >= t -> component 1).
+    let eps10 = 10.0 * f64::EPSILON;
+    let mut nk = [eps10; 2];
+    let mut sx = [0.0; 2];
+    for &x in data {
+        let k = usize::from(x >= t);
+        nk[k] += 1.0;
+        sx[k] += x;
+    }
+    let means = [sx[0] / nk[0], sx[1] / nk[1]];
+    let mut ss = [0.0; 2];
+    for &x in data {
+        let k = usize::from(x >= t);
+        let d = x - means[k];
+        ss[k] += d * d;
+    }
+    let total = nk[0] + nk[1];
+    Ok(Mixture {
+        means,
+        variances: [
+            ss[0] / nk[0] + params.reg_covar,
+            ss[1] / nk[1] + params.reg_covar,
+        ],
+        weights: [nk[0] / total, nk[1] / total],
+    })
+}
+
+/// EM from a given initial mixture (scikit-learn's loop; see the module docs), then the threshold.
+pub fn gmm_em(data: &[f64], init: Mixture, params: &GmmParams) -> Result<Split, RegionsError> {
+    check_params(params)?;
+    if let Some(c) = constant_value(data)? {
+        return Ok(constant_split(c, params));
+    }
+    let n = data.len() as f64;
+    let eps10 = 10.0 * f64::EPSILON;
+    let mut mix = init;
+    let mut lower = f64::NEG_INFINITY;
+    let mut converged = false;
+    let mut iterations = 0;
+    for it in 1..=params.max_iter {
+        iterations = it;
+        // E-step (log-domain) fused with the M-step sums, shifted by the current means for accuracy.
+        let [m0, m1] = mix.means;
+        let inv0 = 0.5 / mix.variances[0];
+        let inv1 = 0.5 / mix.variances[1];
+        let a0 = mix.weights[0].ln() - 0.5 * (LN_2PI + mix.variances[0].ln());
+        let a1 = mix.weights[1].ln() - 0.5 * (LN_2PI + mix.variances[1].ln());
+        let (mut ll, mut r1s, mut r0s) = (0.0, 0.0, 0.0);
+        let (mut r0d, mut r1d, mut r0dd, mut r1dd) = (0.0, 0.0, 0.0, 0.0);
+        for &x in data {
+            let d0 = x - m0;
+            let d1 = x - m1;
+            let l0 = a0 - d0 * d0 * inv0;
+            let l1 = a1 - d1 * d1 * inv1;
+            // r1 = 1 / (1 + exp(l0 - l1)); logsumexp = max + ln(1 + exp(-|l0 - l1|)).
+            let diff = l0 - l1;
+            let e = (-diff.abs()).exp();
+            let (r0, r1);
+            if diff > 0.0 {
+                r0 = 1.0 / (1.0 + e);
+                r1 = e * r0;
+                ll += l0 + e.ln_1p();
+            } else {
+                r1 = 1.0 / (1.0 + e);
+                r0 = e * r1;
+                ll += l1 + e.ln_1p();
+            }
+            r0s += r0;
+            r1s += r1;
+            r0d += r0 * d0;
+            r1d += r1 * d1;
+            r0dd += r0 * d0 * d0;
+            r1dd += r1 * d1 * d1;
+        }
+        let prev = lower;
+        lower = ll / n;
+        let n0 = r0s + eps10;
+        let n1 = r1s + eps10;
+        let s0 = r0d / n0;
+        let s1 = r1d / n1;
+        let total = n0 + n1;
+        mix = Mixture {
+            means: [m0 + s0, m1 + s1],
+            variances: [
+                (r0dd / n0 - s0 * s0).max(0.0) + params.reg_covar,
+                (r1dd / n1 - s1 * s1).max(0.0) + params.reg_covar,
+            ],
+            weights: [n0 / total, n1 / total],
+        };
+        if (lower - prev).abs() < params.tol {
+            converged = true;
+            break;
+        }
+    }
+    if mix.means[0] > mix.means[1] {
+        mix.means.swap(0, 1);
+        mix.variances.swap(0, 1);
+        mix.weights.swap(0, 1);
+    }
+    let threshold = equal_posterior_threshold(&mix);
+    Ok(Split {
+        mixture: mix,
+        threshold,
+        log_likelihood: lower,
+        iterations,
+        converged,
+        kind: SplitKind::TwoComponents,
+    })
+}
+
+/// The point between the means where `w_0 N(x; m_0, v_0) = w_1 N(x; m_1, v_1)` (see module docs).
+pub fn equal_posterior_threshold(mix: &Mixture) -> f64 {
+    let [m0, m1] = mix.means;
+    let [v0, v1] = mix.variances;
+    let mid = 0.5 * (m0 + m1);
+    if mix.weights[0] <= 0.0 || mix.weights[1] <= 0.0 {
+        return mid;
+    }
+    let a0 = mix.weights[0].ln() - 0.5 * v0.ln();
+    let a1 = mix.weights[1].ln() - 0.5 * v1.ln();
+    // f(x) = log-ratio (1 over 0) = A x^2 + B x + C.
+    let a = 0.5 / v0 - 0.5 / v1;
+    let b = m1 / v1 - m0 / v0;
+    let c = a1 - a0 - 0.5 * m1 * m1 / v1 + 0.5 * m0 * m0 / v0;
+    let scale = a.abs().max(b.abs() / (m0.abs() + m1.abs() + 1.0));
+    let roots: Vec<f64> = if a.abs() <= 1e-12 * scale {
+        if b == 0.0 { vec![] } else { vec![-c / b] }
+    } else {
+        let disc = b * b - 4.0 * a * c;
+        if disc < 0.0 {
+            vec![]
+        } else {
+            let q = -0.5 * (b + b.signum() * disc.sqrt());
+            let mut r = Vec::with_capacity(2);
+            if q != 0.0 {
+                r.push(c / q);
+            }
+            r.push(q / a);
+            r
+        }
+    };
+    let finite = roots.into_iter().filter(|r| r.is_finite());
+    let inside: Vec<f64> = finite.clone().filter(|&r| r >= m0 && r <= m1).collect();
+    let pool = if inside.is_empty() {
+        finite.collect()
+    } else {
+        inside
+    };
+    pool.into_iter()
+        .min_by(|x, y| (x - mid).abs().total_cmp(&(y - mid).abs()))
+        .unwrap_or(mid)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_and_nan_are_errors() {
+        assert!(matches!(gmm_split(&[]), Err(RegionsError::Empty { .. })));
+        assert!(matches!(
+            gmm_split(&[1.0, f64::NAN]),
+            Err(RegionsError::NonFinite { index: 1, .. })
+        ));
+    }
+
+    #[test]
+    fn single_and_constant_are_all_in_region() {
+        for data in [vec![3.5], vec![-2.0; 17]] {
+            let s = gmm_split(&data).expect("constant data is valid");
+            assert_eq!(s.kind, SplitKind::Constant);
+            assert!(data.iter().all(|&x| s.in_region(x)));
+        }
+    }
+
+    #[test]
+    fn two_values_are_separated() {
+        let data = [1.0, 1.0, 1.0, 5.0, 5.0];
+        let s = gmm_split(&data).expect("valid");
+        assert_eq!(s.kind, SplitKind::TwoComponents);
+        assert!((s.means()[0] - 1.0).abs() < 1e-9 && (s.means()[1] - 5.0).abs() < 1e-9);
+        assert!((s.weights()[0] - 0.6).abs() < 1e-9);
+        assert!(s.threshold > 1.0 && s.threshold < 5.0);
+        assert!(!s.in_region(1.0) && s.in_region(5.0));
+    }
+
+    #[test]
+    fn threshold_equalizes_weighted_densities() {
+        let mix = Mixture {
+            means: [0.0, 3.0],
+            variances: [0.5, 2.0],
+            weights: [0.7, 0.3],
+        };
+        let t = equal_posterior_threshold(&mix);
+        let dens = |k: usize, x: f64| {
+            mix.weights[k] * (-(x - mix.means[k]).powi(2) / (2.0 * mix.variances[k])).exp()
+                / (2.0 * std::f64::consts::PI * mix.variances[k]).sqrt()
+        };
+        assert!(t > 0.0 && t < 3.0);
+        assert!((dens(0, t) - dens(1, t)).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,23 @@
+//! Regions layer of FOUND-IT (paper Sec. III-D): open-vocabulary region queries on a places graph,
+//! and the closed-set room partition used by the HOV-SG benchmark (Sec. IV-C).
+//!
+//! WIP crate doc; see each module.
+#![warn(missing_docs)]
+#![cfg_attr(test, allow(clippy::expect_used, clippy::unwrap_used))]
+
+pub mod closed_set;
+mod csr;
+pub mod error;
+pub mod gmm;
+pub mod louvain;
+pub mod metrics;
+pub mod propagate;
+pub mod query;
+
+pub use closed_set::{Partition, PartitionParams, Room, closed_set_partition};
+pub use error::RegionsError;
+pub use gmm::{GmmParams, Mixture, Split, SplitKind, gmm_split, gmm_split_with};
+pub use louvain::{louvain, modularity};
+pub use metrics::{RegionScores, region_precision_recall};
+pub use propagate::{Propagated, PropagationParams, propagate, score};
+pub use query::{Params, PlaceStat, QueryOutcome, Region, query, query_detailed};

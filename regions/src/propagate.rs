@@ -1,0 +1,271 @@
+//! Query scoring and confidence-aware label propagation (paper Sec. III-D).
+//!
+//! Score: `s_i = kappa_i <mu_i, q>` with `q` the unit query (normalized here).
+//!
+//! Propagation (a confidence-aware variant of Zhou et al.'s label propagation): the fixed point of
+//! `x_i = alpha_i s_i + (1 - alpha_i) mean_{j in N(i)} x_j`, with
+//! `alpha_i = kappa_i / (kappa_i + lambda deg(i))` and `lambda = median_i kappa_i`.
+//! Isolated places (`deg = 0`) have `alpha = 1` and keep their score; where
+//! `kappa_i + lambda deg(i) = 0` (only possible with `lambda = 0`) we also take `alpha_i = 1`.
+//!
+//! Solver: **Gauss-Seidel** sweeps in index order, starting from `x = s`, updating in place.
+//! Each update is a convex combination of `s_i` and current neighbour values, so every iterate
+//! (and the fixed point) stays in `[min s, max s]`. The map is a contraction in the max norm when every
+//! connected component has a place with `alpha > 0`, so the fixed point is unique and the sweep
+//! order changes only the path to it. Stop when a whole sweep changes no value by more than
+//! `tol * (max s - min s)` (default `tol = 1e-6`), or after `max_sweeps`.
+
+use petgraph::visit::{IntoNeighbors, IntoNodeIdentifiers, NodeIndexable};
+
+use crate::csr::Adjacency;
+use crate::error::{RegionsError, check_finite};
+
+/// Default relative tolerance of the propagation (fraction of the score range).
+pub const DEFAULT_PROPAGATION_TOL: f64 = 1e-6;
+/// Default cap on Gauss-Seidel sweeps.
+pub const DEFAULT_MAX_SWEEPS: usize = 10_000;
+
+/// Propagation settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct PropagationParams {
+    /// Stop when no value moves by more than `tol * (max s - min s)` in a sweep.
+    pub tol: f64,
+    /// Sweep cap.
+    pub max_sweeps: usize,
+    /// `lambda`; `None` = the median kappa (the paper's choice).
+    pub lambda: Option<f64>,
+}
+
+impl Default for PropagationParams {
+    fn default() -> Self {
+        Self {
+            tol: DEFAULT_PROPAGATION_TOL,
+            max_sweeps: DEFAULT_MAX_SWEEPS,
+            lambda: None,
+        }
+    }
+}
+
+/// Result of [`propagate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Propagated {
+    /// Propagated scores, indexed like the input (holes of the graph keep their input value).
+    pub values: Vec<f64>,
+    /// The `lambda` used.
+    pub lambda: f64,
+    /// Sweeps run.
+    pub sweeps: usize,
+    /// Whether the tolerance was met.
+    pub converged: bool,
+}
+
+/// Scores `s_i = kappa_i <mu_i, q>` for row-major means (`n x dim`) and kappas; `q` is normalized here.
+///
+/// Computed in `f32` dot products with `f64` accumulation per place.
+pub fn score(
+    means: &[f32],
+    dim: usize,
+    kappas: &[f64],
+    query: &[f32],
+) -> Result<Vec<f64>, RegionsError> {
+    let q = normalized_query(query, dim)?;
+    if means.len() != kappas.len() * dim {
+        return Err(RegionsError::LengthMismatch {
+            what: "means (n x dim)",
+            expected: kappas.len() * dim,
+            got: means.len(),
+        });
+    }
+    check_kappas(kappas)?;
+    Ok(means
+        .chunks_exact(dim)
+        .zip(kappas)
+        .map(|(mu, &k)| k * f64::from(dot(mu, &q)))
+        .collect())
+}
+
+/// Normalize the query to unit length (checks its dimension and norm).
+pub(crate) fn normalized_query(query: &[f32], dim: usize) -> Result<Vec<f32>, RegionsError> {
+    if query.len() != dim {
+        return Err(RegionsError::LengthMismatch {
+            what: "query embedding",
+            expected: dim,
+            got: query.len(),
+        });
+    }
+    let norm = query
+        .iter()
+        .map(|&v| f64::from(v) * f64::from(v))
+        .sum::<f64>()
+        .sqrt();
+    if !(norm.is_finite() && norm > 0.0) {
+        return Err(RegionsError::ZeroQuery);
+    }
+    let inv = (1.0 / norm) as f32;
+    Ok(query.iter().map(|&v| v * inv).collect())
+}
+
+/// Dot product in 8 independent `f32` lanes (vectorizes well).
+#[inline]
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let ca = a.chunks_exact(8);
+    let cb = b.chunks_exact(8);
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut s: f32 = acc.iter().sum();
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+pub(crate) fn check_kappas(kappas: &[f64]) -> Result<(), RegionsError> {
+    check_finite("kappa", kappas)?;
+    if let Some(index) = kappas.iter().position(|&k| k < 0.0) {
+        return Err(RegionsError::Negative {
+            what: "kappa",
+            index,
+            value: kappas[index],
+        });
+    }
+    Ok(())
+}
+
+/// Median of the values at present indices (mean of the two middle values for an even count).
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let n = v.len();
+    let mid = n / 2;
+    let (_, &mut hi, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    if n % 2 == 1 {
+        hi
+    } else {
+        let lo = v[..mid].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        0.5 * (lo + hi)
+    }
+}
+
+/// Propagate `scores` over the graph (see the module docs). `scores` and `kappas` are indexed by
+/// [`NodeIndexable::to_index`] and must have length `node_bound()`.
+pub fn propagate<G>(
+    graph: G,
+    scores: &[f64],
+    kappas: &[f64],
+    params: &PropagationParams,
+) -> Result<Propagated, RegionsError>
+where
+    G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable,
+{
+    let adj = Adjacency::from_graph(graph);
+    propagate_adj(&adj, scores, kappas, params)
+}
+
+pub(crate) fn propagate_adj(
+    adj: &Adjacency,
+    scores: &[f64],
+    kappas: &[f64],
+    params: &PropagationParams,
+) -> Result<Propagated, RegionsError> {
+    let n = adj.bound();
+    for (what, len) in [("scores", scores.len()), ("kappas", kappas.len())] {
+        if len != n {
+            return Err(RegionsError::LengthMismatch {
+                what,
+                expected: n,
+                got: len,
+            });
+        }
+    }
+    check_finite("scores", scores)?;
+    check_kappas(kappas)?;
+    if !(params.tol.is_finite() && params.tol >= 0.0) {
+        return Err(RegionsError::InvalidParameter {
+            name: "tol",
+            value: params.tol,
+            why: "must be finite and >= 0",
+        });
+    }
+    let lambda = match params.lambda {
+        Some(l) if l.is_finite() && l >= 0.0 => l,
+        Some(l) => {
+            return Err(RegionsError::InvalidParameter {
+                name: "lambda",
+                value: l,
+                why: "must be finite and >= 0",
+            });
+        }
+        None => median(
+            (0..n)
+                .filter(|&i| adj.present[i])
+                .map(|i| kappas[i])
+                .collect(),
+        ),
+    };
+    let (lo, hi) = (0..n)
+        .filter(|&i| adj.present[i])
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), i| {
+            (a.min(scores[i]), b.max(scores[i]))
+        });
+    let mut x = scores.to_vec();
+    // Per node: alpha s (fixed part) and (1 - alpha) / deg (neighbour factor); alpha = 1 nodes skip.
+    let mut fixed = vec![0.0; n];
+    let mut factor = vec![0.0; n];
+    let mut active = Vec::with_capacity(n);
+    for i in 0..n {
+        if !adj.present[i] {
+            continue;
+        }
+        let deg = adj.degree(i) as f64;
+        let den = kappas[i] + lambda * deg;
+        let alpha = if den > 0.0 && deg > 0.0 {
+            kappas[i] / den
+        } else {
+            1.0
+        };
+        if alpha < 1.0 {
+            fixed[i] = alpha * scores[i];
+            factor[i] = (1.0 - alpha) / deg;
+            active.push(i);
+        }
+    }
+    let range = hi - lo;
+    if range <= 0.0 || active.is_empty() {
+        return Ok(Propagated {
+            values: x,
+            lambda,
+            sweeps: 0,
+            converged: true,
+        });
+    }
+    let stop = params.tol * range;
+    let mut sweeps = 0;
+    let mut converged = false;
+    while sweeps < params.max_sweeps {
+        sweeps += 1;
+        let mut change = 0.0f64;
+        for &i in &active {
+            let sum: f64 = adj.neighbors(i).iter().map(|&j| x[j]).sum();
+            let v = fixed[i] + factor[i] * sum;
+            change = change.max((v - x[i]).abs());
+            x[i] = v;
+        }
+        if change <= stop {
+            converged = true;
+            break;
+        }
+    }
+    Ok(Propagated {
+        values: x,
+        lambda,
+        sweeps,
+        converged,
+    })
+}
