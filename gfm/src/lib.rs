@@ -1,3 +1,43 @@
-//! Foundation-model runtime (work in progress, issue 8).
+//! # gfm: foundation models on ONNX Runtime for FOUND-IT
+//!
+//! The crate that runs the foundation models of the pipeline (DESIGN.md "Geometric mapping", "Objects
+//! layer"): a geometric foundation model (VGGT; Depth Anything 3 as a drop-in) with per-layer token
+//! taps, CLIP-like image/text encoders, a text-prompted segmenter, the MiniLM-L6 sentence encoder
+//! (candle), and the keyframe selector in front of them. Users bring their own ONNX exports with a
+//! small manifest beside each file ([`manifest`]); nothing is downloaded.
+//!
+//! * [`runtime`]: `ort` with `load-dynamic` ([`Runtime::new`] loads `libonnxruntime.so` from
+//!   [`RuntimeConfig::library_path`] or `ORT_DYLIB_PATH`; a missing or wrong library is a
+//!   [`GfmError`], never a panic), execution providers (CPU; CUDA/TensorRT with the cargo features
+//!   `cuda`/`tensorrt`), threads, session reuse, manifest validation on load.
+//! * [`geometric`]: VGGT preprocessing (width 518, height a multiple of 14), 9-D pose decoding
+//!   `f_y = (H/2)/tan(fov_h/2)`, `f_x = (W/2)/tan(fov_w/2)`, camera_from_world extrinsics, tokens
+//!   `[S, P, C]` of any layers, results mapped back to the original image size.
+//!
+//! ```no_run
+//! use gfm::{Runtime, RuntimeConfig};
+//! use gfm::geometric::{GeometricModel, GfmConfig};
+//! # fn main() -> Result<(), gfm::GfmError> {
+//! let rt = Runtime::new(RuntimeConfig::default())?; // ORT_DYLIB_PATH=.../libonnxruntime.so
+//! let model = rt.load(std::path::Path::new("vggt.onnx"))?; // reads vggt.toml beside it
+//! let vggt = GeometricModel::new(model, GfmConfig::default())?;
+//! let frames: Vec<gfm::RgbImage> = Vec::new(); // 16 keyframes + 1 overlap frame
+//! let out = vggt.infer(&frames, &[4, 11, 17, 23])?;
+//! for f in &out.frames {
+//!     println!("fx = {}, depth px = {}", f.intrinsics.fx, f.depth.len());
+//! }
+//! # Ok(()) }
+//! ```
 
+pub mod error;
+pub mod geometric;
+pub mod image;
+pub mod keyframe;
+pub mod manifest;
 pub mod probe;
+pub mod runtime;
+
+pub use error::{GfmError, Result};
+pub use image::{GrayImage, RgbImage};
+pub use manifest::{ModelFamily, ModelManifest};
+pub use runtime::{ExecutionProvider, InputTensor, Model, Runtime, RuntimeConfig};
