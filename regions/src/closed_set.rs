@@ -21,7 +21,9 @@
 
 use std::collections::VecDeque;
 
-use petgraph::visit::{IntoEdgeReferences, IntoNeighbors, IntoNodeIdentifiers, NodeIndexable};
+use petgraph::visit::{
+    GraphProp, IntoEdgeReferences, IntoNeighbors, IntoNodeIdentifiers, NodeIndexable,
+};
 
 use crate::csr::{Adjacency, WeightedAdjacency};
 use crate::error::RegionsError;
@@ -87,7 +89,7 @@ pub fn closed_set_partition<G>(
     params: &PartitionParams,
 ) -> Result<Partition, RegionsError>
 where
-    G: IntoNodeIdentifiers + IntoNeighbors + IntoEdgeReferences + NodeIndexable,
+    G: IntoNodeIdentifiers + IntoNeighbors + IntoEdgeReferences + NodeIndexable + GraphProp,
 {
     let adj = Adjacency::from_graph(graph);
     let n = adj.bound();

@@ -5,7 +5,7 @@
 //! (weighted form, as Louvain needs them after aggregation).
 
 use petgraph::visit::{
-    EdgeRef, IntoEdgeReferences, IntoNeighbors, IntoNodeIdentifiers, NodeIndexable,
+    EdgeRef, GraphProp, IntoEdgeReferences, IntoNeighbors, IntoNodeIdentifiers, NodeIndexable,
 };
 
 use crate::error::RegionsError;
@@ -22,11 +22,13 @@ pub(crate) struct Adjacency {
 }
 
 impl Adjacency {
-    /// Build from `neighbors()` (both directions taken, so directed graphs are read as undirected).
+    /// Build from `neighbors()`. Undirected graphs already list every incident node; for directed
+    /// graphs both directions are taken, so they are read as undirected.
     pub fn from_graph<G>(graph: G) -> Self
     where
-        G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable,
+        G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable + GraphProp,
     {
+        let both = graph.is_directed();
         let bound = graph.node_bound();
         let mut present = vec![false; bound];
         let mut counts = vec![0usize; bound + 1];
@@ -35,7 +37,9 @@ impl Adjacency {
             present[i] = true;
             for m in graph.neighbors(n) {
                 counts[i + 1] += 1;
-                counts[graph.to_index(m) + 1] += 1;
+                if both {
+                    counts[graph.to_index(m) + 1] += 1;
+                }
             }
         }
         for i in 0..bound {
@@ -49,8 +53,10 @@ impl Adjacency {
                 let j = graph.to_index(m);
                 raw[fill[i]] = j;
                 fill[i] += 1;
-                raw[fill[j]] = i;
-                fill[j] += 1;
+                if both {
+                    raw[fill[j]] = i;
+                    fill[j] += 1;
+                }
             }
         }
         // Sort, de-duplicate and drop self-loops, compacting in place.

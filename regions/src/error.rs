@@ -52,6 +52,9 @@ pub enum RegionsError {
         /// The documented constraint.
         why: &'static str,
     },
+    /// Fitting a place's vMF failed.
+    #[error("place vMF: {0}")]
+    Vmf(#[from] vmf::VmfError),
     /// A graph has no edge weight in total, so modularity is undefined (0/0).
     #[error("graph has zero total edge weight; modularity is undefined")]
     NoEdgeWeight,

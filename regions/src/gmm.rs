@@ -284,7 +284,10 @@ pub fn gmm_em(data: &[f64], init: Mixture, params: &GmmParams) -> Result<Split, 
         let a1 = mix.weights[1].ln() - 0.5 * (LN_2PI + mix.variances[1].ln());
         let (mut ll, mut r1s, mut r0s) = (0.0, 0.0, 0.0);
         let (mut r0d, mut r1d, mut r0dd, mut r1dd) = (0.0, 0.0, 0.0, 0.0);
-        for &x in data {
+        // sum_i ln(1 + e_i) with e_i in (0, 1]: accumulate the product of up to 64 factors in [1, 2]
+        // (< 2^64, no overflow) and take one logarithm per block.
+        let mut prod = 1.0f64;
+        for (idx, &x) in data.iter().enumerate() {
             let d0 = x - m0;
             let d1 = x - m1;
             let l0 = a0 - d0 * d0 * inv0;
@@ -296,11 +299,16 @@ pub fn gmm_em(data: &[f64], init: Mixture, params: &GmmParams) -> Result<Split, 
             if diff > 0.0 {
                 r0 = 1.0 / (1.0 + e);
                 r1 = e * r0;
-                ll += l0 + e.ln_1p();
+                ll += l0;
             } else {
                 r1 = 1.0 / (1.0 + e);
                 r0 = e * r1;
-                ll += l1 + e.ln_1p();
+                ll += l1;
+            }
+            prod *= 1.0 + e;
+            if idx % 64 == 63 {
+                ll += prod.ln();
+                prod = 1.0;
             }
             r0s += r0;
             r1s += r1;
@@ -309,6 +317,7 @@ pub fn gmm_em(data: &[f64], init: Mixture, params: &GmmParams) -> Result<Split, 
             r0dd += r0 * d0 * d0;
             r1dd += r1 * d1 * d1;
         }
+        ll += prod.ln();
         let prev = lower;
         lower = ll / n;
         let n0 = r0s + eps10;

@@ -1,7 +1,4 @@
-//! Regions layer of FOUND-IT (paper Sec. III-D): open-vocabulary region queries on a places graph,
-//! and the closed-set room partition used by the HOV-SG benchmark (Sec. IV-C).
-//!
-//! WIP crate doc; see each module.
+#![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 #![cfg_attr(test, allow(clippy::expect_used, clippy::unwrap_used))]
 

@@ -13,15 +13,19 @@
 //! (and the fixed point) stays in `[min s, max s]`. The map is a contraction in the max norm when every
 //! connected component has a place with `alpha > 0`, so the fixed point is unique and the sweep
 //! order changes only the path to it. Stop when a whole sweep changes no value by more than
-//! `tol * (max s - min s)` (default `tol = 1e-6`), or after `max_sweeps`.
+//! `tol * (max s - min s)` (default `tol = 1e-4`, [`DEFAULT_PROPAGATION_TOL`]), or after `max_sweeps`.
 
-use petgraph::visit::{IntoNeighbors, IntoNodeIdentifiers, NodeIndexable};
+use petgraph::visit::{GraphProp, IntoNeighbors, IntoNodeIdentifiers, NodeIndexable};
 
 use crate::csr::Adjacency;
 use crate::error::{RegionsError, check_finite};
 
 /// Default relative tolerance of the propagation (fraction of the score range).
-pub const DEFAULT_PROPAGATION_TOL: f64 = 1e-6;
+///
+/// `1e-4` of the score range: the split that follows separates components whose means differ by a
+/// sizeable fraction of the range, so smaller residuals change no in/out decision (and each decade
+/// costs about eight Gauss-Seidel sweeps on a places grid).
+pub const DEFAULT_PROPAGATION_TOL: f64 = 1e-4;
 /// Default cap on Gauss-Seidel sweeps.
 pub const DEFAULT_MAX_SWEEPS: usize = 10_000;
 
@@ -162,7 +166,7 @@ pub fn propagate<G>(
     params: &PropagationParams,
 ) -> Result<Propagated, RegionsError>
 where
-    G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable,
+    G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable + GraphProp,
 {
     let adj = Adjacency::from_graph(graph);
     propagate_adj(&adj, scores, kappas, params)

@@ -1,6 +1,6 @@
 //! The open-vocabulary region query: score, propagate, split, connected components (Sec. III-D).
 
-use petgraph::visit::{IntoNeighbors, IntoNodeIdentifiers, NodeIndexable};
+use petgraph::visit::{GraphProp, IntoNeighbors, IntoNodeIdentifiers, NodeIndexable};
 
 use crate::csr::Adjacency;
 use crate::error::{RegionsError, check_finite};
@@ -32,6 +32,27 @@ impl PlaceStat {
             mean,
             kappa,
             position,
+        }
+    }
+
+    /// From a fitted vMF.
+    pub fn from_vmf(vmf: &vmf::Vmf, position: [f64; 3]) -> Self {
+        Self::new(vmf.mean().to_vec(), vmf.kappa(), position)
+    }
+
+    /// From a place's streaming statistics, with the estimator the regions layer relies on:
+    /// [`vmf::VmfStats::fit_regularized`] under [`vmf::VmfPrior::default`] (one pseudo-view toward
+    /// the uniform distribution: finite kappa for a single view, growing with agreeing views).
+    /// A place without views ([`vmf::VmfError::Empty`]) or with views that cancel
+    /// ([`vmf::VmfError::ZeroResultant`]) carries no information: kappa 0 and a zero mean, so it
+    /// scores 0 and only inherits from its neighbours in the propagation.
+    pub fn from_stats(stats: &vmf::VmfStats, position: [f64; 3]) -> Result<Self, RegionsError> {
+        match stats.fit_regularized(&vmf::VmfPrior::default()) {
+            Ok(v) => Ok(Self::from_vmf(&v, position)),
+            Err(vmf::VmfError::Empty | vmf::VmfError::ZeroResultant) => {
+                Ok(Self::new(vec![0.0; stats.dim()], 0.0, position))
+            }
+            Err(e) => Err(e.into()),
         }
     }
 }
@@ -112,7 +133,7 @@ pub fn query<G>(
     params: &Params,
 ) -> Result<Vec<Region<G::NodeId>>, RegionsError>
 where
-    G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable,
+    G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable + GraphProp,
 {
     query_detailed(graph, place_stats, query_embedding, params).map(|o| o.regions)
 }
@@ -125,7 +146,7 @@ pub fn query_detailed<G>(
     params: &Params,
 ) -> Result<QueryOutcome<G::NodeId>, RegionsError>
 where
-    G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable,
+    G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable + GraphProp,
 {
     let adj = Adjacency::from_graph(graph);
     let n = adj.bound();
