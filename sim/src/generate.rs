@@ -1275,24 +1275,27 @@ impl Builder {
                     }
                 }
                 RoomKind::Bedroom => {
+                    // Bed with a nightstand and lamp beside its head end.
                     let (bw, bl) = (self.u(1.2, 1.6), 2.0);
-                    if let Some(f) = self.place_wall(ri, bw, bl, &all) {
-                        self.bed(ri, f, bw, bl);
-                    }
-                    self.desk_set(ri, 2);
-                    if let Some(f) = self.place_wall(ri, 1.0, 0.6, &all) {
-                        let wd = self.object("wardrobe", None, f, true);
-                        let m = self.tinted(WOOD);
-                        self.bx(wd, [0.0, 0.0, 1.0], [1.0, 0.6, 2.0], m);
-                        self.bx(wd, [0.0, 0.302, 1.0], [0.01, 0.005, 1.9], BLACK);
-                        self.foot(wd, [0.0, 0.0], [1.0, 0.6]);
-                    }
-                    if let Some(f) = self.place_wall(ri, 0.45, 0.4, &all) {
-                        let ns = self.object("nightstand", None, f, true);
+                    let ns_w = 0.45;
+                    if let Some(f) = self.place_wall(ri, bw + ns_w + 0.05, bl, &all) {
+                        let side = if self.rng.random_range(0..2) == 0 {
+                            -1.0
+                        } else {
+                            1.0
+                        };
+                        let bf = f * Isometry3::translation(-side * (ns_w + 0.05) / 2.0, 0.0, 0.0);
+                        self.bed(ri, bf, bw, bl);
+                        let nf = f * Isometry3::translation(
+                            side * (bw + 0.05) / 2.0,
+                            -bl / 2.0 + 0.2,
+                            0.0,
+                        );
+                        let ns = self.object("nightstand", None, nf, true);
                         let m = self.tinted(DARK_WOOD);
                         self.bx(ns, [0.0, 0.0, 0.25], [0.45, 0.4, 0.5], m);
                         self.foot(ns, [0.0, 0.0], [0.45, 0.4]);
-                        let lf = f * Isometry3::translation(0.0, 0.0, 0.5);
+                        let lf = nf * Isometry3::translation(0.0, 0.0, 0.5);
                         let lamp = self.object("lamp", None, lf, false);
                         self.cyl(lamp, [0.0, 0.0, 0.12], 0.02, 0.24, Axis::Z, METAL);
                         self.cyl(
@@ -1303,6 +1306,14 @@ impl Builder {
                             Axis::Z,
                             Material::new(Texture::Fabric, [240, 220, 170]),
                         );
+                    }
+                    self.desk_set(ri, 2);
+                    if let Some(f) = self.place_wall(ri, 1.0, 0.6, &all) {
+                        let wd = self.object("wardrobe", None, f, true);
+                        let m = self.tinted(WOOD);
+                        self.bx(wd, [0.0, 0.0, 1.0], [1.0, 0.6, 2.0], m);
+                        self.bx(wd, [0.0, 0.302, 1.0], [0.01, 0.005, 1.9], BLACK);
+                        self.foot(wd, [0.0, 0.0], [1.0, 0.6]);
                     }
                 }
                 RoomKind::Office => {

@@ -74,6 +74,7 @@ pub mod floor;
 mod generate;
 pub mod geometry;
 pub mod ids;
+pub mod oracle;
 pub mod render;
 pub mod trajectory;
 pub mod world;
@@ -83,6 +84,10 @@ pub use error::SimError;
 pub use floor::FloorGrid;
 pub use geometry::{Footprint, Material, OrientedBox, Primitive, Rect, Shape, Surface, Texture};
 pub use ids::{ClassId, InstanceId, RoomId};
+pub use oracle::{
+    EncoderOracle, EncoderOracleParams, GfmOracle, GfmParams, GfmSubmap, HashingEmbedder,
+    LabelEmbedder, Segment, SegmenterOracle, SegmenterParams,
+};
 pub use render::{Frame, RayHit, cast_ray, instance_at_pixel, render};
 pub use trajectory::{TrajectoryParams, TrajectoryPose};
 pub use world::{Doorway, Object, Outdoor, Room, RoomKind, World, WorldParams};

@@ -100,7 +100,7 @@ impl RtPrim {
             }
         }
         let t = p.world_from_local.translation.vector;
-        let (kind, h) = match p.shape {
+        let (kind, mut h) = match p.shape {
             Shape::Cuboid { half_extents: h } => (KIND_BOX, [h.x as f32, h.y as f32, h.z as f32]),
             Shape::Cylinder {
                 radius,
@@ -108,6 +108,26 @@ impl RtPrim {
             } => (KIND_CYL, [radius as f32, radius as f32, half_height as f32]),
             Shape::Sphere { radius } => (KIND_SPHERE, [radius as f32; 3]),
         };
+        if !aligned {
+            // A box turned by multiples of 90 degrees is an axis-aligned box (|R| h), and a cylinder
+            // whose axis stays vertical is symmetric under the yaw: both take the fast path.
+            let signed_perm = (0..3).all(|i| {
+                (0..3).all(|j| {
+                    let v = m[(i, j)].abs();
+                    v < 1e-12 || (v - 1.0).abs() < 1e-12
+                })
+            });
+            if kind == KIND_BOX && signed_perm {
+                let mut e = [0f32; 3];
+                for (i, ei) in e.iter_mut().enumerate() {
+                    *ei = (0..3).map(|j| m[(i, j)].abs() as f32 * h[j]).sum();
+                }
+                h = e;
+                aligned = true;
+            } else if kind == KIND_CYL && (m[(2, 2)] - 1.0).abs() < 1e-12 {
+                aligned = true;
+            }
+        }
         RtPrim {
             kind,
             aligned: aligned || kind == KIND_SPHERE,
@@ -235,6 +255,13 @@ impl RtPrim {
             return (
                 [self.c[0] - r, self.c[1] - r, self.c[2] - r],
                 [self.c[0] + r, self.c[1] + r, self.c[2] + r],
+            );
+        }
+        if self.aligned {
+            let h = self.h;
+            return (
+                [self.c[0] - h[0], self.c[1] - h[1], self.c[2] - h[2]],
+                [self.c[0] + h[0], self.c[1] + h[1], self.c[2] + h[2]],
             );
         }
         // |R^T| h gives the half extents of the world AABB.
@@ -444,6 +471,7 @@ impl Scene {
             return None;
         }
         let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
+        let oi = [o[0] * inv[0], o[1] * inv[1], o[2] * inv[2]];
         let mut best_t = tmax;
         let mut best_i = usize::MAX;
         let mut stack = [0u32; 64];
@@ -461,8 +489,8 @@ impl Scene {
                 }
             } else {
                 let a = n.first as usize;
-                let ta = self.slab(a, o, inv, best_t);
-                let tb = self.slab(a + 1, o, inv, best_t);
+                let ta = self.slab(a, oi, inv, best_t);
+                let tb = self.slab(a + 1, oi, inv, best_t);
                 match (ta, tb) {
                     (Some(x), Some(y)) => {
                         let (near, far) = if x <= y { (a, a + 1) } else { (a + 1, a) };
@@ -493,25 +521,35 @@ impl Scene {
         (best_i != usize::MAX).then_some((best_t, best_i))
     }
 
-    #[inline]
-    fn slab(&self, ni: usize, o: [f32; 3], inv: [f32; 3], tmax: f32) -> Option<f32> {
+    #[inline(always)]
+    fn slab(&self, ni: usize, oi: [f32; 3], inv: [f32; 3], tmax: f32) -> Option<f32> {
         let n = &self.nodes[ni];
-        let mut t0 = 0.0f32;
-        let mut t1 = tmax;
-        for a in 0..3 {
-            let ta = (n.lo[a] - o[a]) * inv[a];
-            let tb = (n.hi[a] - o[a]) * inv[a];
-            let (ta, tb) = if ta <= tb { (ta, tb) } else { (tb, ta) };
-            // NaN (0 * inf) compares false and leaves the bound unchanged.
-            if ta > t0 {
-                t0 = ta;
-            }
-            if tb < t1 {
-                t1 = tb;
-            }
-        }
+        // t = lo * inv - o * inv; min/max written as compares so they compile to minss/maxss.
+        let tx0 = n.lo[0] * inv[0] - oi[0];
+        let tx1 = n.hi[0] * inv[0] - oi[0];
+        let ty0 = n.lo[1] * inv[1] - oi[1];
+        let ty1 = n.hi[1] * inv[1] - oi[1];
+        let tz0 = n.lo[2] * inv[2] - oi[2];
+        let tz1 = n.hi[2] * inv[2] - oi[2];
+        let t0 = fmax(
+            fmax(fmin(tx0, tx1), fmin(ty0, ty1)),
+            fmax(fmin(tz0, tz1), 0.0),
+        );
+        let t1 = fmin(
+            fmin(fmax(tx0, tx1), fmax(ty0, ty1)),
+            fmin(fmax(tz0, tz1), tmax),
+        );
         (t0 <= t1).then_some(t0)
     }
+}
+
+#[inline(always)]
+fn fmin(a: f32, b: f32) -> f32 {
+    if a < b { a } else { b }
+}
+#[inline(always)]
+fn fmax(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
 }
 
 /// One rendered frame. All buffers are row-major, index `v * width + u`.

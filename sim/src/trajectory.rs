@@ -157,7 +157,35 @@ impl World {
         params.validate()?;
         let grid = self.floor_grid(params.grid_resolution);
         let clear = grid.clearance();
-        let free: Vec<bool> = clear.iter().map(|&c| c >= params.clearance).collect();
+        let mut free: Vec<bool> = clear.iter().map(|&c| c >= params.clearance).collect();
+        // Keep only the connected free region with the most clearance-free cells of the hallway (or
+        // of the first room): viewpoints elsewhere could not be reached.
+        let anchor_room = self
+            .rooms
+            .iter()
+            .find(|r| r.kind == RoomKind::Hallway)
+            .or_else(|| self.rooms.first())
+            .map(|r| r.id);
+        let comp = components(&free, grid.width, grid.height);
+        let mut votes: std::collections::BTreeMap<u32, usize> = std::collections::BTreeMap::new();
+        for (k, c) in comp.iter().enumerate() {
+            if *c != u32::MAX && grid.room[k] == anchor_room {
+                *votes.entry(*c).or_insert(0) += 1;
+            }
+        }
+        if let Some((&main, _)) = votes
+            .iter()
+            .max_by_key(|(c, n)| (**n, std::cmp::Reverse(**c)))
+        {
+            for (f, c) in free.iter_mut().zip(&comp) {
+                *f = *f && *c == main;
+            }
+        }
+        let clear: Vec<f64> = clear
+            .iter()
+            .zip(&free)
+            .map(|(&c, &f)| if f { c } else { 0.0 })
+            .collect();
         let vps = self.viewpoints(&grid, &clear, params.clearance);
         let vp_of = |id: RoomId| -> &[Point2<f64>] {
             vps.iter()
@@ -351,4 +379,41 @@ impl World {
         }
         Ok(out)
     }
+}
+
+/// 4-connected components of `free` cells (`u32::MAX` for blocked cells).
+fn components(free: &[bool], w: usize, h: usize) -> Vec<u32> {
+    let mut label = vec![u32::MAX; w * h];
+    let mut next = 0u32;
+    let mut stack = Vec::new();
+    for s in 0..w * h {
+        if !free[s] || label[s] != u32::MAX {
+            continue;
+        }
+        label[s] = next;
+        stack.push(s);
+        while let Some(c) = stack.pop() {
+            let (x, y) = (c % w, c / w);
+            let mut visit = |n: usize| {
+                if free[n] && label[n] == u32::MAX {
+                    label[n] = next;
+                    stack.push(n);
+                }
+            };
+            if x > 0 {
+                visit(c - 1);
+            }
+            if x + 1 < w {
+                visit(c + 1);
+            }
+            if y > 0 {
+                visit(c - w);
+            }
+            if y + 1 < h {
+                visit(c + w);
+            }
+        }
+        next += 1;
+    }
+    label
 }
