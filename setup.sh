@@ -41,6 +41,7 @@ if [ "$(cat .venv/.requirements.sha256 2>/dev/null)" != "$REQ_HASH" ]; then
   say "pip install -r python/requirements.txt"
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -r python/requirements.txt
+  .venv/bin/python -m pip install -q --no-deps -r python/requirements-nodeps.txt
   echo "$REQ_HASH" > .venv/.requirements.sha256
 fi
 

@@ -34,6 +34,7 @@ pub mod geometric;
 pub mod image;
 pub mod keyframe;
 pub mod manifest;
+pub mod minilm;
 pub mod probe;
 pub mod runtime;
 
