@@ -24,6 +24,10 @@ pub struct CloudParams {
     /// Statistical outlier removal: keep points whose mean neighbour distance is at most
     /// `mean + std_ratio * std` (open3d's `std_ratio`; default 2.0).
     pub sor_std_ratio: f64,
+    /// Statistical outlier removal never drops a point whose mean neighbour distance is at most
+    /// this multiple of the sample spacing (on clean, regular samples the spread of mean distances
+    /// is tiny and plain SOR would shave the cloud's border; default 3).
+    pub sor_keep_factor: f64,
     /// Small-cluster removal: voxel side as a multiple of the median sample spacing (default 3).
     pub cluster_voxel_factor: f64,
     /// Small-cluster removal: drop clusters smaller than this fraction of the largest (default 0.1).
@@ -39,7 +43,8 @@ impl Default for CloudParams {
             max_points: 3000,
             sor_neighbours: 10,
             sor_std_ratio: 2.0,
-            cluster_voxel_factor: 3.0,
+            sor_keep_factor: 5.0,
+            cluster_voxel_factor: 5.0,
             min_cluster_fraction: 0.1,
             min_points: 10,
         }
@@ -178,6 +183,7 @@ pub fn filter_outliers(points: &[Point3<f64>], spacing: f64, params: &CloudParam
         params.sor_neighbours,
         params.sor_std_ratio,
         2.0 * spacing,
+        params.sor_keep_factor * spacing,
     );
     let idx: Vec<usize> = (0..points.len()).filter(|&i| keep[i]).collect();
     let sub: Vec<Point3<f64>> = idx.iter().map(|&i| points[i]).collect();
@@ -244,13 +250,14 @@ impl Grid {
 
 /// Statistical outlier removal (as open3d's `remove_statistical_outlier`): for each point the mean
 /// distance `m_i` to its `k` nearest neighbours (searched in the 27 voxels of side `cell` around it;
-/// exact for neighbours closer than `cell`), then keep `m_i <= mean(m) + std_ratio * std(m)`.
-/// Points with no neighbour in reach are outliers.
+/// exact for neighbours closer than `cell`), then keep `m_i <= max(mean(m) + std_ratio * std(m),
+/// keep_below)`. Points with no neighbour in reach are outliers.
 pub fn statistical_outliers(
     points: &[Point3<f64>],
     k: usize,
     std_ratio: f64,
     cell: f64,
+    keep_below: f64,
 ) -> Vec<bool> {
     let n = points.len();
     if n == 0 || k == 0 || !(cell > 0.0) {
@@ -301,7 +308,7 @@ pub fn statistical_outliers(
     }
     let mu = finite.iter().sum::<f64>() / finite.len() as f64;
     let var = finite.iter().map(|d| (d - mu) * (d - mu)).sum::<f64>() / finite.len() as f64;
-    let limit = mu + std_ratio * var.sqrt();
+    let limit = (mu + std_ratio * var.sqrt()).max(keep_below);
     mean_d.iter().map(|&d| d <= limit).collect()
 }
 

@@ -16,15 +16,19 @@ pub struct OrientedBox {
     pub extents: Vector3<f64>,
 }
 
+/// A tilted box replaces the gravity-aligned one only below this volume ratio (our choice).
+pub const GRAVITY_PRIOR: f64 = 0.9;
+
 /// How to fit a box to a point cloud.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 pub enum BoxFit {
     /// Axes = principal axes of the covariance (VGGT-SLAM's box).
     Pca,
-    /// The smallest-volume box among: the PCA box, and for each candidate vertical axis (the
-    /// world up and each principal axis) the box whose footprint is the minimum-area rectangle of
-    /// the points projected on the plane normal to that axis (rotating calipers over the 2-D
-    /// convex hull; exact for a fixed vertical).
+    /// The tightest box among: the gravity-aligned box (vertical = world up, footprint = the
+    /// minimum-area rectangle of the points projected on the ground plane: rotating calipers over
+    /// the 2-D convex hull, exact for a fixed vertical), and the tilted candidates (the PCA box and
+    /// the caliper boxes about each principal axis). A tilted candidate wins only when its volume
+    /// is below [`GRAVITY_PRIOR`] times the gravity-aligned one.
     #[default]
     MinVolume,
 }
@@ -37,6 +41,50 @@ impl OrientedBox {
             rotation: Matrix3::identity(),
             extents,
         }
+    }
+
+    /// The same box with its axes permuted and signed so that the rotation is the closest to the
+    /// identity (largest trace) among the 24 equivalent `(rotation, extents)` pairs: extent `k` is
+    /// then the size along (roughly) world axis `k`. Clio's containment quirk ignores the
+    /// rotation, so this choice matters for its strict recall.
+    pub fn canonical(&self) -> Self {
+        const PERMS: [[usize; 3]; 6] = [
+            [0, 1, 2],
+            [0, 2, 1],
+            [1, 0, 2],
+            [1, 2, 0],
+            [2, 0, 1],
+            [2, 1, 0],
+        ];
+        let mut best = *self;
+        let mut best_trace = f64::NEG_INFINITY;
+        for p in PERMS {
+            for signs in 0..8u32 {
+                let s = |k: usize| if signs & (1 << k) != 0 { -1.0 } else { 1.0 };
+                let r = Matrix3::from_columns(&[
+                    self.rotation.column(p[0]) * s(0),
+                    self.rotation.column(p[1]) * s(1),
+                    self.rotation.column(p[2]) * s(2),
+                ]);
+                if r.determinant() < 0.0 {
+                    continue;
+                }
+                let t = r.trace();
+                if t > best_trace + 1e-12 {
+                    best_trace = t;
+                    best = Self {
+                        center: self.center,
+                        rotation: r,
+                        extents: Vector3::new(
+                            self.extents[p[0]],
+                            self.extents[p[1]],
+                            self.extents[p[2]],
+                        ),
+                    };
+                }
+            }
+        }
+        best
     }
 
     /// Volume `e_x e_y e_z`.
@@ -141,29 +189,36 @@ impl OrientedBox {
             return 0.0;
         }
         let r = verts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / verts.len() as f64;
-        // deduplicate coincident planes (shared faces of the two boxes)
-        let mut planes: Vec<(Vector3<f64>, f64)> = Vec::with_capacity(12);
+        // faces: the vertices on each of the 12 planes; (nearly) coincident planes of the two
+        // boxes carry the same vertex set and must count once
+        let mut faces: Vec<(Vector3<f64>, f64, Vec<usize>)> = Vec::with_capacity(12);
         for (n, d) in ha.iter().chain(hb.iter()) {
-            if !planes
-                .iter()
-                .any(|(m, e)| (m - n).norm() < 1e-9 && (e - d).abs() <= tol)
-            {
-                planes.push((*n, *d));
+            let idx: Vec<usize> = (0..verts.len())
+                .filter(|&i| (n.dot(&verts[i].coords) - d).abs() <= 100.0 * tol)
+                .collect();
+            if idx.len() >= 3 {
+                faces.push((*n, *d, idx));
             }
         }
+        let subset = |a: &[usize], b: &[usize]| a.iter().all(|i| b.contains(i));
         let mut vol = 0.0;
         let mut on: Vec<Point2<f64>> = Vec::with_capacity(16);
-        for (n, d) in &planes {
-            let (t1, t2) = plane_basis(n);
-            on.clear();
-            for p in &verts {
-                if (n.dot(&p.coords) - d).abs() <= 100.0 * tol {
-                    on.push(Point2::new(t1.dot(&p.coords), t2.dot(&p.coords)));
-                }
-            }
-            if on.len() < 3 {
+        for (fi, (n, d, idx)) in faces.iter().enumerate() {
+            let duplicate = faces.iter().enumerate().any(|(fj, (m, _, jdx))| {
+                fj != fi
+                    && m.dot(n) > 1.0 - 1e-6
+                    && subset(idx, jdx)
+                    && (idx.len() < jdx.len() || fj < fi)
+            });
+            if duplicate {
                 continue;
             }
+            let (t1, t2) = plane_basis(n);
+            on.clear();
+            on.extend(
+                idx.iter()
+                    .map(|&i| Point2::new(t1.dot(&verts[i].coords), t2.dot(&verts[i].coords))),
+            );
             let area = polygon_area_unordered(&mut on);
             vol += (d - n.dot(&r)) * area;
         }
@@ -184,15 +239,23 @@ impl OrientedBox {
         match fit {
             BoxFit::Pca => Some(pca),
             BoxFit::MinVolume => {
-                let mut best = pca;
-                let mut axes = vec![*up];
-                axes.extend((0..3).map(|k| pca.rotation.column(k).into_owned()));
-                for a in axes {
-                    if let Some(b) = Self::fit_with_vertical(points, &a)
-                        && b.volume() < best.volume() - 1e-15
-                    {
-                        best = b;
+                // the gravity-aligned box is the reference; a tilted candidate must be clearly
+                // smaller to replace it (single views give L-shaped clouds whose hull is a
+                // triangle: tilted and upright boxes then tie)
+                let mut best = Self::fit_with_vertical(points, up).unwrap_or(pca);
+                let mut best_tilted: Option<Self> = None;
+                let tilted = std::iter::once(pca).chain((0..3).filter_map(|k| {
+                    Self::fit_with_vertical(points, &pca.rotation.column(k).into_owned())
+                }));
+                for b in tilted {
+                    if best_tilted.is_none_or(|t| b.volume() < t.volume()) {
+                        best_tilted = Some(b);
                     }
+                }
+                if let Some(t) = best_tilted
+                    && t.volume() < GRAVITY_PRIOR * best.volume()
+                {
+                    best = t;
                 }
                 Some(best)
             }
@@ -263,6 +326,7 @@ impl OrientedBox {
             rotation: r,
             extents: hi - lo,
         }
+        .canonical()
     }
 
     /// Applies a world-to-world transform given as a point map to the box's corners and refits a

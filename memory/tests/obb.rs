@@ -182,7 +182,9 @@ proptest! {
             prop_assert!(grown(&pca).contains(p));
             prop_assert!(grown(&tight).contains(p));
         }
-        prop_assert!(tight.volume() <= pca.volume() + 1e-12);
+        prop_assert!(tight.volume() <= pca.volume() / memory::obb::GRAVITY_PRIOR + 1e-12);
+        let upright = OrientedBox::fit_with_vertical(&pts, &Vector3::z()).unwrap();
+        prop_assert!(tight.volume() <= upright.volume() + 1e-12);
         prop_assert!((tight.rotation.determinant() - 1.0).abs() < 1e-9);
     }
 }
@@ -217,4 +219,25 @@ fn min_volume_recovers_yawed_box_from_its_corners_and_faces() {
         b.volume()
     );
     assert!(tight.iou(&b) > 1.0 - 1e-9);
+}
+
+/// Found by the stove query: a PCA box whose top face lies (within rounding) on the GT box's
+/// top face, rotated by a tiny angle, was double counted (IoU 1.098).
+#[test]
+fn regression_nearly_coincident_faces_count_once() {
+    let gt = OrientedBox::axis_aligned(Point3::new(0.4, 0.3, 0.45), Vector3::new(0.8, 0.6, 0.9));
+    for angle in [0.0, 1e-13, 1e-10, 1e-8, 1e-6] {
+        let r = Rotation3::from_euler_angles(angle, -angle, 0.5 * angle).into_inner();
+        let est = OrientedBox {
+            center: Point3::new(0.3995, 0.233, 0.9 - 0.385),
+            rotation: r,
+            extents: Vector3::new(0.778, 0.466, 0.77),
+        };
+        let iou = est.iou(&gt);
+        let expect = est.volume() / gt.volume();
+        assert!(
+            (iou - expect).abs() < 1e-5,
+            "angle {angle}: {iou} vs {expect}"
+        );
+    }
 }

@@ -1,0 +1,213 @@
+//! Back-projection, pixel conventions, projective transforms and outlier removal.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use memory::cloud::{
+    CloudParams, backproject_mask, small_clusters, statistical_outliers, transform_point,
+};
+use memory::{FloatImage, Intrinsics, Mask, MemoryError, PixelCentre};
+use nalgebra::{Matrix4, Point3, Vector3};
+
+fn intr(pc: PixelCentre) -> Intrinsics {
+    Intrinsics {
+        fx: 100.0,
+        fy: 100.0,
+        cx: 32.0,
+        cy: 24.0,
+        width: 64,
+        height: 48,
+        pixel_centre: pc,
+    }
+}
+
+fn full_mask() -> Mask {
+    let mut m = Mask::new(64, 48, vec![false; 64 * 48]).unwrap();
+    for v in 10..38 {
+        for u in 10..54 {
+            m.data[v * 64 + u] = true;
+        }
+    }
+    m
+}
+
+#[test]
+fn plane_backprojects_to_its_depth_with_pixel_convention() {
+    let depth = FloatImage::new(64, 48, vec![2.0; 64 * 48]).unwrap();
+    let p = CloudParams {
+        erode_radius: 0,
+        ..CloudParams::default()
+    };
+    for pc in [PixelCentre::Integer, PixelCentre::Half] {
+        let k = intr(pc);
+        let c = backproject_mask(
+            &full_mask(),
+            &depth,
+            None,
+            0.0,
+            &k,
+            &Matrix4::identity(),
+            &p,
+        )
+        .unwrap();
+        assert_eq!(c.world.len(), 44 * 28);
+        let min_x = c.camera.iter().map(|q| q.x).fold(f64::INFINITY, f64::min);
+        let o = pc.offset();
+        assert!(
+            (min_x - (10.0 + o - 32.0) * 2.0 / 100.0).abs() < 1e-12,
+            "{pc:?}"
+        );
+        assert!(c.world.iter().all(|q| (q.z - 2.0).abs() < 1e-12));
+        // projecting back lands on the same pixel
+        let q = k.backproject(17, 30, 2.0);
+        assert_eq!(k.project_to_pixel(&q.coords), Some((17, 30)));
+    }
+}
+
+#[test]
+fn erosion_confidence_and_invalid_depth_are_honoured() {
+    let mut depth = FloatImage::new(64, 48, vec![2.0; 64 * 48]).unwrap();
+    depth.data[20 * 64 + 20] = f32::NAN;
+    let conf = FloatImage::new(
+        64,
+        48,
+        (0..64 * 48)
+            .map(|i| if (i % 64) < 30 { 0.1 } else { 0.9 })
+            .collect(),
+    )
+    .unwrap();
+    let p = CloudParams {
+        erode_radius: 2,
+        ..CloudParams::default()
+    };
+    let c = backproject_mask(
+        &full_mask(),
+        &depth,
+        Some(&conf),
+        0.5,
+        &intr(PixelCentre::Integer),
+        &Matrix4::identity(),
+        &p,
+    )
+    .unwrap();
+    // eroded: u in 12..52, v in 12..36; confident: u >= 30
+    assert_eq!(c.world.len(), (52 - 30) * (36 - 12));
+    let bad = Mask::new(32, 48, vec![true; 32 * 48]).unwrap();
+    assert!(matches!(
+        backproject_mask(
+            &bad,
+            &depth,
+            None,
+            0.0,
+            &intr(PixelCentre::Integer),
+            &Matrix4::identity(),
+            &p
+        ),
+        Err(MemoryError::SizeMismatch { .. })
+    ));
+    // an empty mask gives an empty cloud, not an error
+    let empty = Mask::new(64, 48, vec![false; 64 * 48]).unwrap();
+    assert!(
+        backproject_mask(
+            &empty,
+            &depth,
+            None,
+            0.0,
+            &intr(PixelCentre::Integer),
+            &Matrix4::identity(),
+            &p
+        )
+        .unwrap()
+        .world
+        .is_empty()
+    );
+}
+
+#[test]
+fn sl4_transform_is_applied_projectively() {
+    // a projective map with non-trivial last row, det normalized to 1
+    let mut h: Matrix4<f64> = Matrix4::new(
+        1.1, 0.1, 0.0, 0.3, 0.0, 0.9, 0.05, -0.2, 0.02, 0.0, 1.0, 0.1, 0.01, 0.02, 0.0, 1.0,
+    );
+    let d: f64 = h.determinant();
+    h /= d.powf(0.25);
+    let p = Point3::new(0.3, -0.2, 2.0);
+    let q = transform_point(&h, &p).unwrap();
+    let x = h * nalgebra::Vector4::new(p.x, p.y, p.z, 1.0);
+    assert!((q - Point3::new(x.x / x.w, x.y / x.w, x.z / x.w)).norm() < 1e-12);
+    // a point mapped to infinity is dropped
+    let mut sing = Matrix4::identity();
+    sing[(3, 2)] = -0.5;
+    assert!(transform_point(&sing, &Point3::new(0.0, 0.0, 2.0)).is_none());
+    let depth = FloatImage::new(64, 48, vec![2.0; 64 * 48]).unwrap();
+    let c = backproject_mask(
+        &full_mask(),
+        &depth,
+        None,
+        0.0,
+        &intr(PixelCentre::Integer),
+        &h,
+        &CloudParams::default(),
+    )
+    .unwrap();
+    for (pc, pw) in c.camera.iter().zip(&c.world) {
+        assert!((transform_point(&h, pc).unwrap() - pw).norm() < 1e-12);
+    }
+}
+
+#[test]
+fn flying_pixels_and_small_clusters_are_removed() {
+    // a plane at 2 m with a mask that bleeds onto a far background (10 px column at 6 m) and a few
+    // isolated flying pixels between them
+    let mut depth = FloatImage::new(64, 48, vec![2.0; 64 * 48]).unwrap();
+    for v in 0..48 {
+        for u in 0..64 {
+            if u >= 52 {
+                depth.data[v * 64 + u] = 6.0;
+            }
+        }
+    }
+    for (u, v, d) in [(20, 20, 3.5), (25, 30, 4.0), (40, 15, 1.2)] {
+        depth.data[v * 64 + u] = d;
+    }
+    let mut mask = full_mask();
+    for v in 10..38 {
+        for u in 52..56 {
+            mask.data[v * 64 + u] = true;
+        }
+    }
+    let p = CloudParams {
+        erode_radius: 0,
+        ..CloudParams::default()
+    };
+    let c = backproject_mask(
+        &mask,
+        &depth,
+        None,
+        0.0,
+        &intr(PixelCentre::Integer),
+        &Matrix4::identity(),
+        &p,
+    )
+    .unwrap();
+    assert!(
+        c.world.iter().all(|q| (q.z - 2.0).abs() < 1e-9),
+        "only the 2 m plane survives"
+    );
+    assert!(c.world.len() >= 42 * 28 - 3 - 10, "{}", c.world.len());
+}
+
+#[test]
+fn filters_on_raw_clouds() {
+    let mut pts: Vec<Point3<f64>> = (0..400)
+        .map(|i| Point3::new((i % 20) as f64 * 0.01, (i / 20) as f64 * 0.01, 0.0))
+        .collect();
+    pts.push(Point3::new(0.1, 0.1, 0.5));
+    let keep = statistical_outliers(&pts, 8, 2.0, 0.02, 0.03);
+    assert!(!keep[400] && keep[..400].iter().all(|&k| k));
+    // a second cluster of 5 points far away
+    for i in 0..5 {
+        pts.push(Point3::new(2.0 + 0.01 * i as f64, 0.0, 0.0));
+    }
+    let keep = small_clusters(&pts, 0.03, 0.1);
+    assert!(keep[..400].iter().all(|&k| k) && keep[401..].iter().all(|&k| !k));
+    let _ = Vector3::<f64>::zeros();
+}

@@ -1,0 +1,267 @@
+//! Object queries end to end on a small self-contained world (tests/common): stove vs knob,
+//! several keyboards, "not present", cache hits, frustum skipping, and cached objects following
+//! node transforms after a loop closure (rigid and SL(4)).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use common::{MockImage, MockSegmenter, MockText, TestWorld, WorldBox, intrinsics, look_at};
+use memory::cloud::transform_point;
+use memory::metrics::clio_quirk_contains;
+use memory::store::{KeyframeStore, NewKeyframe};
+use memory::{ObjectMemory, OrientedBox, QueryConfig, QueryResult};
+use nalgebra::{Matrix4, Point3, Vector3};
+
+const DIM: usize = 64;
+
+fn world() -> TestWorld {
+    let b = |class, min: [f64; 3], max: [f64; 3]| WorldBox {
+        class,
+        min: Point3::from(min),
+        max: Point3::from(max),
+    };
+    let mut boxes = vec![b("stove", [0.0, 0.0, 0.0], [0.8, 0.6, 0.9])];
+    for i in 0..4 {
+        let x = 0.08 + 0.19 * i as f64;
+        boxes.push(b("knob", [x, -0.1, 0.72], [x + 0.1, 0.0, 0.82]));
+    }
+    boxes.push(b("desk", [2.5, 0.0, 0.0], [4.1, 0.7, 0.72]));
+    for i in 0..3 {
+        let x = 2.6 + 0.5 * i as f64;
+        boxes.push(b("keyboard", [x, 0.15, 0.72], [x + 0.42, 0.32, 0.76]));
+    }
+    boxes.push(b("sofa", [-1.0, 3.0, 0.0], [1.2, 3.9, 0.8]));
+    TestWorld { boxes }
+}
+
+fn gt_box(b: &WorldBox) -> OrientedBox {
+    OrientedBox::axis_aligned(
+        Point3::from((b.min.coords + b.max.coords) / 2.0),
+        b.max - b.min,
+    )
+}
+
+fn build(dir: &std::path::Path, w: &TestWorld) -> ObjectMemory {
+    let k = intrinsics(160, 120);
+    let mut store = KeyframeStore::create(dir, DIM).unwrap();
+    store.set_durable(false);
+    let cfg = QueryConfig {
+        // the mock segmenter's masks are exact: no edge erosion needed
+        cloud: memory::cloud::CloudParams {
+            erode_radius: 0,
+            ..Default::default()
+        },
+        ..QueryConfig::default()
+    };
+    let mut mem = ObjectMemory::new(store, cfg);
+    let enc = MockImage { dim: DIM, world: w };
+    let mut poses = Vec::new();
+    // views of the stove (front), of the desk (front), of the sofa, and overview shots
+    for (eye, target) in [
+        ([0.4, -1.0, 1.7], [0.4, 0.2, 0.7]),
+        ([-0.2, -1.1, 1.7], [0.4, 0.3, 0.6]),
+        ([1.0, -1.0, 1.6], [0.4, 0.2, 0.7]),
+        ([3.3, -1.0, 1.5], [3.3, 0.3, 0.7]),
+        ([2.6, -1.2, 1.4], [3.4, 0.3, 0.7]),
+        ([4.2, -1.1, 1.3], [3.2, 0.3, 0.7]),
+        ([0.1, 1.3, 1.3], [0.1, 3.4, 0.4]),
+        ([1.6, -3.5, 2.5], [1.6, 0.5, 0.5]),
+        ([1.6, 5.5, 2.0], [0.5, 3.0, 0.4]),
+    ] {
+        poses.push(look_at(Point3::from(eye), Point3::from(target)));
+    }
+    let mut nodes = Vec::new();
+    for (i, pose) in poses.iter().enumerate() {
+        let f = w.render(pose, &k);
+        let kf = NewKeyframe {
+            image: f.image,
+            depth: f.depth,
+            confidence: None,
+            intrinsics: k,
+            node: i as u64,
+            node_from_camera: Matrix4::identity(),
+            confidence_threshold: None,
+            embedding: vec![],
+        };
+        mem.insert_keyframe(kf, &enc).unwrap();
+        nodes.push((i as u64, *pose));
+    }
+    mem.set_world_from_nodes(&nodes).unwrap();
+    mem
+}
+
+fn instances_of<'a>(w: &'a TestWorld, class: &str) -> Vec<&'a WorldBox> {
+    w.boxes.iter().filter(|b| b.class == class).collect()
+}
+
+#[test]
+fn stove_knobs_keyboards_and_not_present() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = world();
+    let mut mem = build(dir.path(), &w);
+    let text = MockText { dim: DIM };
+    let seg = MockSegmenter {
+        world: &w,
+        min_pixels: 20,
+        calls: Default::default(),
+    };
+    for (query, class) in [
+        ("get the stove", "stove"),
+        ("find knob", "knob"),
+        ("bring me keyboard", "keyboard"),
+        ("sofa", "sofa"),
+    ] {
+        let out = mem.query(query, &text, &seg).unwrap();
+        assert_eq!(out.query, class);
+        let QueryResult::Found(found) = &out.result else {
+            panic!("{query}: not found {:?}", out.stats)
+        };
+        let gts = instances_of(&w, class);
+        assert_eq!(
+            found.len(),
+            gts.len(),
+            "{query}: {} instances, stats {:?}",
+            found.len(),
+            out.stats
+        );
+        for g in &gts {
+            let gb = gt_box(g);
+            let best = found.iter().map(|f| f.bbox.iou(&gb)).fold(0.0, f64::max);
+            // strict hit as Clio's osR counts it (center +- extent both ways)
+            let hit = found.iter().any(|f| {
+                clio_quirk_contains(&f.bbox, &gb.center) && clio_quirk_contains(&gb, &f.bbox.center)
+            });
+            eprintln!(
+                "{query}: GT {:?} best IoU {best:.3} strict hit {hit}; est {:?}",
+                g.min,
+                found
+                    .iter()
+                    .map(|f| (f.bbox.center, f.bbox.extents, f.points.len()))
+                    .collect::<Vec<_>>()
+            );
+            assert!(hit, "{query}: GT instance at {:?} not found", g.min);
+            assert!(best > 0.1, "{query}: IoU {best}");
+        }
+    }
+    let calls = seg.calls.get();
+    let out = mem.query("piano", &text, &seg).unwrap();
+    assert_eq!(out.result, QueryResult::NotPresent);
+    assert!(seg.calls.get() > calls, "the segmenter was asked");
+    // cache: a rephrased query hits without calling the segmenter
+    let calls = seg.calls.get();
+    let hit = mem.query("Please get the stove.", &text, &seg).unwrap();
+    assert!(hit.from_cache && seg.calls.get() == calls);
+    assert_eq!(hit.result.instances().len(), 1);
+    let miss_again = mem.query("piano", &text, &seg).unwrap();
+    assert!(
+        miss_again.from_cache,
+        "not present is cached while no keyframe arrives"
+    );
+}
+
+#[test]
+fn frustum_check_skips_keyframes_that_already_see_the_object() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = world();
+    let mut mem = build(dir.path(), &w);
+    let text = MockText { dim: DIM };
+    let seg = MockSegmenter {
+        world: &w,
+        min_pixels: 20,
+        calls: Default::default(),
+    };
+    let out = mem.query("stove", &text, &seg).unwrap();
+    assert!(out.stats.skipped_seen >= 1, "{:?}", out.stats);
+    assert!(
+        out.stats.segmenter_calls + out.stats.skipped_seen + out.stats.skipped_unposed
+            <= out.stats.candidates
+    );
+}
+
+#[test]
+fn cached_objects_follow_loop_closure_rigid_and_sl4() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = world();
+    let mut mem = build(dir.path(), &w);
+    let text = MockText { dim: DIM };
+    let seg = MockSegmenter {
+        world: &w,
+        min_pixels: 20,
+        calls: Default::default(),
+    };
+    let before = mem
+        .query("keyboard", &text, &seg)
+        .unwrap()
+        .result
+        .instances()
+        .to_vec();
+    for correction in [
+        Matrix4::new_translation(&Vector3::new(0.5, -0.2, 0.1))
+            * nalgebra::Rotation3::from_euler_angles(0.0, 0.0, 0.3).to_homogeneous(),
+        {
+            let mut h: Matrix4<f64> = Matrix4::new(
+                1.05, 0.02, 0.0, 0.1, 0.0, 0.97, 0.03, 0.0, 0.0, 0.01, 1.0, -0.05, 0.002, 0.001,
+                0.0, 1.0,
+            );
+            let d: f64 = h.determinant();
+            h /= d.powf(0.25);
+            h
+        },
+    ] {
+        let moved: Vec<(u64, Matrix4<f64>)> = (0..mem.store().len() as u64)
+            .map(|n| (n, correction * mem.store().world_from_node(n).unwrap()))
+            .collect();
+        let prev = mem.cached("keyboard").unwrap().result.instances().to_vec();
+        mem.set_world_from_nodes(&moved).unwrap();
+        let after = mem.cached("keyboard").unwrap();
+        assert!(after.from_cache);
+        for (a, b) in prev.iter().zip(after.result.instances()) {
+            assert_eq!(a.points.len(), b.points.len());
+            for (p, q) in a.points.iter().zip(&b.points) {
+                assert!((transform_point(&correction, p).unwrap() - q).norm() < 1e-9);
+            }
+        }
+    }
+    assert_eq!(before.len(), 3);
+}
+
+#[test]
+fn unposed_keyframes_are_skipped_and_errors_are_typed() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = world();
+    let mut mem = build(dir.path(), &w);
+    // a keyframe whose node has no transform yet
+    let f = w.render(
+        &look_at(Point3::new(0.4, -1.3, 1.2), Point3::new(0.4, 0.3, 0.7)),
+        &intrinsics(160, 120),
+    );
+    let kf = NewKeyframe {
+        image: f.image,
+        depth: f.depth,
+        confidence: None,
+        intrinsics: intrinsics(160, 120),
+        node: 999,
+        node_from_camera: Matrix4::identity(),
+        confidence_threshold: None,
+        embedding: vec![],
+    };
+    mem.insert_keyframe(
+        kf,
+        &MockImage {
+            dim: DIM,
+            world: &w,
+        },
+    )
+    .unwrap();
+    let seg = MockSegmenter {
+        world: &w,
+        min_pixels: 20,
+        calls: Default::default(),
+    };
+    let out = mem.query("stove", &MockText { dim: DIM }, &seg).unwrap();
+    assert!(out.stats.skipped_unposed >= 1 || out.stats.skipped_seen >= 1);
+    assert!(matches!(
+        mem.query("chair", &MockText { dim: 8 }, &seg),
+        Err(memory::MemoryError::SizeMismatch { .. })
+    ));
+}
