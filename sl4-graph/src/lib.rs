@@ -23,6 +23,7 @@ pub use values::{Key, Values};
 pub mod optimizer;
 pub mod sparse;
 pub use optimizer::{LmParams, Method, Optimizer, Solution, Termination, optimize};
+pub mod align;
 pub mod init;
 pub mod io;
 pub mod problem;
