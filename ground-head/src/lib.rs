@@ -1,0 +1,18 @@
+//! Ground head: a convolutional decoder from the tokens of one GFM layer to traversable-ground logits.
+//! (Crate doc placeholder, filled below.)
+#![doc = include_str!("../README.md")]
+
+mod config;
+mod error;
+mod model;
+mod train;
+
+pub use config::{HeadConfig, UpsampleMode};
+pub use error::{GroundHeadError, Result};
+pub use model::{
+    CONFIG_METADATA_KEY, FORMAT_METADATA_KEY, FORMAT_TAG, GroundHead, ParamSpec, param_specs,
+    upsample2x, write_atomic,
+};
+pub use train::{
+    EpochStats, GroundMask, IouCounts, Sample, TrainConfig, TrainOutcome, evaluate, loss, train,
+};
