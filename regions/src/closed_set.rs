@@ -1,7 +1,7 @@
 //! Closed-set room partition for a fixed vocabulary (paper Sec. IV-C, the HOV-SG adaptation).
 //!
 //! 1. Per category `c` with unit embedding `q_c`: scores `s_ic = kappa_i <mu_i, q_c>`, propagated
-//!    exactly as in a region query ([`crate::propagate`]), giving `x_ic`.
+//!    exactly as in a region query ([`crate::propagate()`]), giving `x_ic`.
 //! 2. Per-category normalization (z-score over the observed places, `kappa_i > 0`):
 //!    `z_ic = (x_ic - mean_c) / std_c` (`z = 0` where `std_c = 0`), so that a category that
 //!    attracts every embedding does not suppress the others.
@@ -9,7 +9,7 @@
 //!    the label of the nearest labelled place by multi-source BFS on the graph (queue seeded in
 //!    index order), so labels cover every place; a component with no observed place keeps its own
 //!    `argmax_c z_ic`.
-//! 4. Louvain ([`crate::louvain`]) on the places graph with edge weights
+//! 4. Louvain ([`crate::louvain()`]) on the places graph with edge weights
 //!    `w_ij = exp(-|z_i - z_j|^2 / (2 sigma^2))`, `sigma^2` = the median of `|z_i - z_j|^2` over
 //!    the edges (weights 1 if that median is 0): adjacent places that score the categories alike are
 //!    tightly bound.
