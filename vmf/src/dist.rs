@@ -52,6 +52,11 @@ impl Vmf {
         VmfStats::from_samples(dim, samples)?.fit_regularized(prior)
     }
 
+    /// Gives the mean's buffer back (for reuse by the batch fits).
+    pub(crate) fn into_mean(self) -> Vec<f32> {
+        self.mean
+    }
+
     /// The dimension `d`.
     pub fn dim(&self) -> usize {
         self.mean.len()

@@ -167,7 +167,9 @@ mod prior;
 pub mod special;
 mod stats;
 
-pub use batch::{fit_batch, fit_batch_regularized};
+pub use batch::{
+    FitResults, fit_batch, fit_batch_into, fit_batch_regularized, fit_batch_regularized_into,
+};
 pub use dist::Vmf;
 pub use error::VmfError;
 pub use kappa::{KAPPA_MAX_ITER, KAPPA_REL_TOL, banerjee_kappa, solve_kappa};

@@ -275,6 +275,11 @@ impl VmfStats {
     /// the MLE is `kappa = infinity`). Use [`fit_regularized`](Self::fit_regularized) where a
     /// finite kappa is needed for every place.
     pub fn fit(&self) -> Result<Vmf, VmfError> {
+        self.fit_reusing(Vec::new())
+    }
+
+    /// [`fit`](Self::fit) writing the mean into `buf` (reused allocation).
+    pub(crate) fn fit_reusing(&self, buf: Vec<f32>) -> Result<Vmf, VmfError> {
         if self.count == 0 || self.weight <= 0.0 {
             return Err(VmfError::Empty);
         }
@@ -290,7 +295,7 @@ impl VmfStats {
             });
         }
         let kappa = solve_kappa(self.dim, r_bar)?;
-        Ok(Vmf::from_parts(mean_from(&self.sum, 1.0 / len), kappa))
+        Ok(Vmf::from_parts(mean_from(&self.sum, 1.0 / len, buf), kappa))
     }
 
     /// Regularized (maximum a posteriori) fit under the conjugate prior `prior`: the pseudo-count
@@ -303,6 +308,15 @@ impl VmfStats {
     /// uniform prior), [`VmfError::DimensionMismatch`] for a directional prior of another
     /// dimension.
     pub fn fit_regularized(&self, prior: &VmfPrior) -> Result<Vmf, VmfError> {
+        self.fit_regularized_reusing(prior, Vec::new())
+    }
+
+    /// [`fit_regularized`](Self::fit_regularized) writing the mean into `buf`.
+    pub(crate) fn fit_regularized_reusing(
+        &self,
+        prior: &VmfPrior,
+        buf: Vec<f32>,
+    ) -> Result<Vmf, VmfError> {
         prior.check()?;
         if self.count == 0 || self.weight <= 0.0 {
             return Err(VmfError::Empty);
@@ -316,7 +330,7 @@ impl VmfStats {
                 }
                 let r_bar = (len / denom).min(1.0 - R_BAR_ONE_TOL);
                 let kappa = solve_kappa(self.dim, r_bar)?;
-                Ok(Vmf::from_parts(mean_from(&self.sum, 1.0 / len), kappa))
+                Ok(Vmf::from_parts(mean_from(&self.sum, 1.0 / len, buf), kappa))
             }
             Some(mu0) => {
                 if mu0.len() != self.dim {
@@ -333,14 +347,16 @@ impl VmfStats {
                 }
                 let r_bar = (len / denom).min(1.0 - R_BAR_ONE_TOL);
                 let kappa = solve_kappa(self.dim, r_bar)?;
-                Ok(Vmf::from_parts(mean_from(&total, 1.0 / len), kappa))
+                Ok(Vmf::from_parts(mean_from(&total, 1.0 / len, buf), kappa))
             }
         }
     }
 }
 
-/// `sum * inv` as `f32`.
+/// `sum * inv` as `f32`, written into `buf` (its allocation is reused).
 #[inline]
-fn mean_from(sum: &[f64], inv: f64) -> Vec<f32> {
-    sum.iter().map(|&s| (s * inv) as f32).collect()
+fn mean_from(sum: &[f64], inv: f64, mut buf: Vec<f32>) -> Vec<f32> {
+    buf.clear();
+    buf.extend(sum.iter().map(|&s| (s * inv) as f32));
+    buf
 }
