@@ -39,9 +39,10 @@ pub trait LabelEmbedder: Send + Sync {
 /// Deterministic feature-hashing embedder (for tests; no model).
 ///
 /// Text is lower-cased and split into words on non-alphanumeric characters; a few stop words
-/// ("a", "the", "of", "photo", ...) are dropped. Each word contributes a whole-word feature (weight 1)
-/// and its character trigrams of `#word#` (total weight 1, spread evenly). Features are hashed
-/// (64-bit FNV-1a) to an index and a sign, summed, and L2-normalized. So a label matches itself
+/// ("a", "the", "of", "photo", ...) are dropped. Each word contributes a whole-word feature (weight
+/// 0.5) and its `n` character trigrams of `#word#` (weight `1/sqrt(n)` each, unit norm together).
+/// Features are hashed (64-bit FNV-1a + splitmix64 finalizer) to an index and a sign, summed, and
+/// L2-normalized. So a label matches itself
 /// exactly (cosine 1), texts sharing words or trigrams are similar ("keyboard" vs "keyboards"), and
 /// unrelated labels ("kitchen" vs "bedroom") are nearly orthogonal.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -74,18 +75,26 @@ impl Default for HashingEmbedder {
     }
 }
 
+/// Weight of a whole-word feature; a word's trigrams together have unit norm.
+const WORD_WEIGHT: f32 = 0.5;
+
 const STOP_WORDS: &[&str] = &[
     "a", "an", "the", "of", "in", "on", "at", "to", "with", "and", "or", "is", "are", "this",
     "that", "photo", "picture", "image", "some", "please",
 ];
 
-fn fnv1a(bytes: &[u8]) -> u64 {
+/// 64-bit FNV-1a followed by the splitmix64 finalizer (so low bits and the sign bit are well mixed).
+fn feature_hash(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for &b in bytes {
         h ^= b as u64;
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
-    h
+    h ^= h >> 30;
+    h = h.wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    h ^= h >> 27;
+    h = h.wrapping_mul(0x94d0_49bb_1331_11eb);
+    h ^ (h >> 31)
 }
 
 impl LabelEmbedder for HashingEmbedder {
@@ -96,7 +105,7 @@ impl LabelEmbedder for HashingEmbedder {
     fn embed(&self, text: &str) -> Vec<f32> {
         let mut v = vec![0f32; self.dim];
         let mut add = |feature: &str, w: f32| {
-            let h = fnv1a(feature.as_bytes());
+            let h = feature_hash(feature.as_bytes());
             let idx = (h % self.dim as u64) as usize;
             let sign = if h >> 63 == 1 { -1.0 } else { 1.0 };
             v[idx] += sign * w;
@@ -107,10 +116,10 @@ impl LabelEmbedder for HashingEmbedder {
             .filter(|w| !w.is_empty() && !STOP_WORDS.contains(w))
             .collect();
         for w in &words {
-            add(&format!("w:{w}"), 1.0);
+            add(&format!("w:{w}"), WORD_WEIGHT);
             let padded: Vec<char> = format!("#{w}#").chars().collect();
             let n = padded.len().saturating_sub(2).max(1);
-            let wt = 1.0 / n as f32;
+            let wt = 1.0 / (n as f32).sqrt();
             for tri in padded.windows(3) {
                 let s: String = tri.iter().collect();
                 add(&format!("t:{s}"), wt);
