@@ -29,6 +29,7 @@
 //! # Ok(()) }
 //! ```
 
+pub mod clip;
 pub mod error;
 pub mod geometric;
 pub mod image;
