@@ -4,7 +4,7 @@ use std::collections::{BTreeSet, HashMap};
 
 use nalgebra::{Matrix4, Point3, Unit, Vector3};
 use petgraph::stable_graph::{NodeIndex, StableUnGraph};
-use petgraph::visit::EdgeRef;
+use petgraph::visit::{EdgeRef, IntoEdgeReferences};
 use serde::{Deserialize, Serialize};
 
 use crate::plane::Plane;
@@ -56,18 +56,45 @@ fn unpack(r: TileRef) -> (usize, usize) {
     ((r >> 32) as usize, (r & 0xffff_ffff) as usize)
 }
 
+/// A small multiplicative hasher for integer cell keys (SipHash is needlessly slow here; keys are not
+/// attacker-controlled).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct CellHasher(u64);
+
+impl std::hash::Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+    fn write_u64(&mut self, i: u64) {
+        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x517c_c1b7_2722_0a95);
+    }
+    fn write_i64(&mut self, i: i64) {
+        self.write_u64(i as u64);
+    }
+    fn write_usize(&mut self, i: usize) {
+        self.write_u64(i as u64);
+    }
+}
+
+type CellMap<V> = HashMap<[i64; 3], V, std::hash::BuildHasherDefault<CellHasher>>;
+
 /// Uniform-grid hash of tile centres (world).
 #[derive(Debug, Clone, Default)]
 pub(crate) struct SpatialHash {
     cell: f64,
-    map: HashMap<[i64; 3], Vec<TileRef>>,
+    map: CellMap<Vec<TileRef>>,
 }
 
 impl SpatialHash {
     fn new(cell: f64) -> Self {
         SpatialHash {
             cell,
-            map: HashMap::new(),
+            map: CellMap::default(),
         }
     }
     fn key(&self, p: &Point3<f64>) -> [i64; 3] {
@@ -150,6 +177,25 @@ impl PlacesLayer {
     /// The places graph (see [`PlacesGraph`]).
     pub fn graph(&self) -> &PlacesGraph {
         &self.graph
+    }
+
+    /// A compact copy of the graph (`petgraph::graph::UnGraph`, node indices `0..len`), for petgraph
+    /// algorithms that need `NodeCompactIndexable` (e.g. `connected_components`), which a `StableGraph`
+    /// does not implement. Node `i` of the copy is the `i`-th node of [`PlacesLayer::graph`] in index
+    /// order; its weight carries the [`PlaceId`].
+    pub fn compact_graph(&self) -> petgraph::graph::UnGraph<Place, f64> {
+        let mut g = petgraph::graph::UnGraph::with_capacity(
+            self.graph.node_count(),
+            self.graph.edge_count(),
+        );
+        let mut map = HashMap::with_capacity(self.graph.node_count());
+        for n in self.graph.node_indices() {
+            map.insert(n, g.add_node(self.graph[n].clone()));
+        }
+        for e in self.graph.edge_references() {
+            g.add_edge(map[&e.source()], map[&e.target()], *e.weight());
+        }
+        g
     }
 
     /// Number of places (graph nodes).
@@ -376,27 +422,28 @@ impl PlacesLayer {
         }
         for t in [0.375, 0.5, 0.625] {
             let p = a.centre + (b.centre - a.centre) * t;
-            if !self.supported(&p) {
+            // most sample points lie in one of the two end tiles: test those before the hash
+            if !(self.covers(a, &p) || self.covers(b, &p) || self.supported(&p)) {
                 return None;
             }
         }
         Some(d)
     }
 
-    fn supported(&self, p: &Point3<f64>) -> bool {
+    /// Whether the (tolerance-enlarged) footprint of `f` holds `p`, within a step of its height.
+    fn covers(&self, f: &TileFrame, p: &Point3<f64>) -> bool {
         let half = (0.5 + self.params.support_tolerance) * self.params.tile_size;
-        let step = self.params.step_height;
+        let q = p - f.centre;
+        q.dot(&f.u).abs() <= half
+            && q.dot(&f.v).abs() <= half
+            && q.dot(&f.normal).abs() < self.params.step_height
+    }
+
+    fn supported(&self, p: &Point3<f64>) -> bool {
         let mut found = false;
         self.hash.query(p, self.support_radius(), |r| {
-            if !found {
-                let f = &self.tile(r).world;
-                let q = p - f.centre;
-                if q.dot(&f.u).abs() <= half
-                    && q.dot(&f.v).abs() <= half
-                    && q.dot(&f.normal).abs() < step
-                {
-                    found = true;
-                }
+            if !found && self.covers(&self.tile(r).world, p) {
+                found = true;
             }
         });
         found
@@ -548,7 +595,13 @@ impl PlacesLayer {
 
 /// Whether two tiles are on one level: `|(c_b - c_a) . n_bar| < step`, `n_bar` the mean normal.
 fn same_level(a: &TileFrame, b: &TileFrame, step: f64) -> bool {
-    let nbar = Unit::try_new(a.normal.into_inner() + b.normal.into_inner(), 1e-9);
+    // flip one normal if they disagree in sign, so the mean is well defined (symmetric in a, b)
+    let sign = if a.normal.dot(&b.normal) < 0.0 {
+        -1.0
+    } else {
+        1.0
+    };
+    let nbar = Unit::try_new(a.normal.into_inner() + sign * b.normal.into_inner(), 1e-9);
     match nbar {
         Some(nb) => (b.centre - a.centre).dot(&nb).abs() < step,
         None => false,

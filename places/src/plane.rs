@@ -58,8 +58,8 @@ pub struct PlaneFitParams {
     /// Hypotheses are scored on at most this many points drawn (seeded) from the input; keeps RANSAC
     /// cost independent of the cloud size (one submap has ~10^6 ground points).
     pub max_samples: usize,
-    /// Refinement uses at most this many points (seeded subsample); 65,536 points pin the normal to
-    /// well below 0.01 degree for floor-like noise.
+    /// Refinement uses at most this many points (seeded subsample); 16,384 points pin the normal of a
+    /// 5 m floor patch with 1 cm noise to ~0.002 degree (sigma / (extent sqrt(N))).
     pub refine_max_points: usize,
     /// Least-squares refinement rounds (re-selecting inliers each time).
     pub refine_rounds: usize,
@@ -81,8 +81,8 @@ impl Default for PlaneFitParams {
             inlier_threshold: 0.03,
             iterations: 200,
             confidence: 0.999,
-            max_samples: 4096,
-            refine_max_points: 65_536,
+            max_samples: 2048,
+            refine_max_points: 16_384,
             refine_rounds: 2,
             min_points: 50,
             min_inlier_fraction: 0.2,

@@ -43,6 +43,14 @@ pub(crate) struct SubmapTiling {
 
 const NONE: u32 = u32::MAX;
 
+/// `floor(x)` as `i32` without a libm call (baseline x86-64 has no SSE4.1 `roundsd`); `x` is bounded
+/// by the extent check, far inside the `i32` range.
+#[inline(always)]
+fn ifloor(x: f64) -> i32 {
+    let t = x as i32;
+    t - i32::from(x < t as f64)
+}
+
 struct Acc {
     level: i32,
     col: (i32, i32),
@@ -66,6 +74,7 @@ struct Columns {
 }
 
 impl Columns {
+    #[inline(always)]
     fn head(&self, i: i32, j: i32) -> u32 {
         let (di, dj) = (i - self.i0, j - self.j0);
         if di >= 0 && dj >= 0 && di < self.w && dj < self.h {
@@ -74,6 +83,7 @@ impl Columns {
             self.sparse.get(&(i, j)).copied().unwrap_or(NONE)
         }
     }
+    #[inline(always)]
     fn head_mut(&mut self, i: i32, j: i32) -> &mut u32 {
         let (di, dj) = (i - self.i0, j - self.j0);
         if di >= 0 && dj >= 0 && di < self.w && dj < self.h {
@@ -87,7 +97,7 @@ impl Columns {
 /// Most columns a dense grid may have (beyond that the bulk box is clipped; stragglers go sparse).
 const MAX_DENSE_COLUMNS: i64 = 1 << 20;
 /// Points used to estimate the dense box and the scale.
-const BOX_SAMPLES: usize = 65_536;
+const BOX_SAMPLES: usize = 16_384;
 
 pub(crate) fn tile_submap(
     id: SubmapId,
@@ -95,15 +105,6 @@ pub(crate) fn tile_submap(
     params: &Params,
 ) -> Result<SubmapTiling, PlacesError> {
     let ground = obs.ground;
-    if let Some(index) = ground
-        .iter()
-        .position(|g| !g.position.coords.iter().all(|c| c.is_finite()))
-    {
-        return Err(PlacesError::NonFinitePoint {
-            what: "ground",
-            index,
-        });
-    }
     let needed = params.plane.min_points.max(3);
     if ground.len() < needed {
         return Err(PlacesError::TooFewPoints {
@@ -115,7 +116,13 @@ pub(crate) fn tile_submap(
     let stride = (ground.len() / 1024).max(1);
     let mut sum = Vector3::zeros();
     let mut cnt = 0.0;
-    for g in ground.iter().step_by(stride) {
+    for (k, g) in ground.iter().step_by(stride).enumerate() {
+        if !g.position.coords.iter().all(|c| c.is_finite()) {
+            return Err(PlacesError::NonFinitePoint {
+                what: "ground",
+                index: k * stride,
+            });
+        }
         sum += g.position.coords;
         cnt += 1.0;
     }
@@ -145,7 +152,16 @@ pub(crate) fn tile_submap(
                 score -= 1.0;
             }
         }
-        if score == 0.0 { plane.offset } else { score }
+        if score != 0.0 {
+            score
+        } else {
+            // No non-ground evidence: the side of world +z (z-up worlds), else the submap origin's side.
+            let wz = crate::transform::map_point(&obs.world_from_submap, &fit.centroid)
+                .and_then(|m| m.jacobian.try_inverse())
+                .map(|jinv| (jinv.transpose() * plane.normal.into_inner()).normalize().z)
+                .unwrap_or(0.0);
+            if wz.abs() > 0.1 { wz } else { plane.offset }
+        }
     };
     if up_score < 0.0 {
         plane = plane.flipped();
@@ -173,10 +189,7 @@ pub(crate) fn tile_submap(
         let d = g.position - o;
         let (a, b) = (d.dot(&u), d.dot(&v));
         if a.abs() <= ext && b.abs() <= ext {
-            let (i, j) = (
-                ((a * inv_half).floor() as i32) >> 1,
-                ((b * inv_half).floor() as i32) >> 1,
-            );
+            let (i, j) = (ifloor(a * inv_half) >> 1, ifloor(b * inv_half) >> 1);
             imin = imin.min(i);
             imax = imax.max(i);
             jmin = jmin.min(j);
@@ -210,14 +223,20 @@ pub(crate) fn tile_submap(
     };
 
     let mut accs: Vec<Acc> = Vec::new();
-    for g in ground {
+    for (gi, g) in ground.iter().enumerate() {
         let d = g.position - o;
         let (a, b) = (d.dot(&u), d.dot(&v));
-        if !(a.abs() <= ext && b.abs() <= ext) {
+        let h = d.dot(&n);
+        if !(a.abs() <= ext && b.abs() <= ext && h.is_finite()) {
+            if !g.position.coords.iter().all(|c| c.is_finite()) {
+                return Err(PlacesError::NonFinitePoint {
+                    what: "ground",
+                    index: gi,
+                });
+            }
             continue;
         }
-        let h = d.dot(&n);
-        let (qa, qb) = ((a * inv_half).floor() as i32, (b * inv_half).floor() as i32);
+        let (qa, qb) = (ifloor(a * inv_half), ifloor(b * inv_half));
         let (i, j) = (qa >> 1, qb >> 1);
         let level = (h * level_inv).round() as i32;
         let head = cols.head_mut(i, j);
@@ -271,21 +290,22 @@ pub(crate) fn tile_submap(
             }
             continue;
         }
-        let (i, j) = (
-            ((a * inv_half).floor() as i32) >> 1,
-            ((b * inv_half).floor() as i32) >> 1,
-        );
+        let (i, j) = (ifloor(a * inv_half) >> 1, ifloor(b * inv_half) >> 1);
         let mut idx = cols.head(i, j);
         if idx == NONE {
             continue;
         }
         let h = d.dot(&n);
+        if h.is_nan() {
+            return Err(PlacesError::NonFinitePoint {
+                what: "other",
+                index,
+            });
+        }
         while idx != NONE {
             let acc = &mut accs[idx as usize];
             let dh = h - acc.mean;
-            if dh > dmin && dh <= dmax {
-                acc.blocked = true;
-            }
+            acc.blocked |= (dh > dmin) & (dh <= dmax);
             idx = acc.next;
         }
     }

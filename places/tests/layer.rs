@@ -405,3 +405,31 @@ fn save_load_round_trip() {
         Err(PlacesError::Io { .. })
     ));
 }
+
+/// Regression (found by the Dijkstra bench): ground-only submaps whose origin lies on the floor got
+/// random normal orientations, and tiles with opposite normals never shared an edge, splitting the
+/// graph into interleaved components.
+#[test]
+fn gh_bench_opposite_normals_split_graph() {
+    let mut s = Scene::default();
+    s.floor((0.0, 21.0), (0.0, 11.0), 0.0, 0.1);
+    let mut subs = Vec::new();
+    for (i, x0) in [0.0, 10.0, 20.0].into_iter().enumerate() {
+        subs.push(cut(
+            &s,
+            i as u64,
+            (x0 - 0.5, x0 + 10.5),
+            (-0.5, 11.5),
+            Matrix4::identity(),
+        ));
+    }
+    let layer = build(&Params::default(), &subs);
+    assert!(
+        layer.places().all(|p| p.normal.z > 0.99),
+        "normals point up"
+    );
+    assert_eq!(
+        petgraph::algo::connected_components(&layer.compact_graph()),
+        1
+    );
+}
