@@ -1,6 +1,6 @@
 //! Optimizes a graph file (g2o SE3:QUAT, TORO EDGE3/VERTEX3, or SL(4)) and prints one JSON line.
 //!
-//! `cargo run --release -p sl4-graph --example optimize -- FILE [--out OUT] [--gauss-newton]`
+//! `cargo run --release -p sl4-graph --example optimize -- FILE [--out OUT] [--gauss-newton] [--init file|sync]`
 
 use sl4_graph::io::{read_graph, write_graph};
 use sl4_graph::problem::Problem;
@@ -19,12 +19,18 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     let mut file = None;
     let mut out = None;
     let mut params = LmParams::default();
+    let mut sync = false;
     while let Some(a) = args.next() {
         match a.as_str() {
             "--out" => out = Some(args.next().ok_or("--out needs a file name")?),
             "--gauss-newton" => params.method = Method::GaussNewton,
+            "--init" => match args.next().as_deref() {
+                Some("sync") => sync = true,
+                Some("file") => sync = false,
+                _ => return Err("--init takes `file` or `sync`".into()),
+            },
             "-h" | "--help" => {
-                println!("usage: optimize FILE [--out OUT] [--gauss-newton]");
+                println!("usage: optimize FILE [--out OUT] [--gauss-newton] [--init file|sync]");
                 return Ok(());
             }
             _ if file.is_none() => file = Some(a),
@@ -33,7 +39,10 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     }
     let file = file.ok_or("usage: optimize FILE [--out OUT]")?;
     let start = Instant::now();
-    let problem = Problem::from_file(read_graph(&file)?)?;
+    let mut problem = Problem::from_file(read_graph(&file)?)?;
+    if sync {
+        problem.initialize_by_sync()?;
+    }
     let mut opt = Optimizer::new(params);
     let sol = opt.optimize(&problem.graph, problem.values.clone())?;
     let seconds = start.elapsed().as_secs_f64();

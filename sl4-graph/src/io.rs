@@ -12,7 +12,8 @@
 //! (as gtsam's `readG2o`); TORO `EDGE3` information is taken as it stands, which is how gtsam's
 //! `load3D` reads it. Blank lines and `#` comments are skipped; anything else malformed is an
 //! [`Error::Parse`] with its 1-based line number. Numbers are written with Rust's shortest
-//! round-trip formatting, so a written file reads back bit for bit.
+//! round-trip formatting, so a written file reads back to the same graph up to the normalizations
+//! applied on reading (unit quaternions, SL(4) matrices divided by `det^{1/4}`: ~1e-16).
 
 use crate::error::{Error, Result};
 use crate::factor::{BetweenFactor, FactorGraph, ResidualKind};

@@ -4,7 +4,8 @@ use crate::error::Result;
 use crate::factor::{FactorGraph, ResidualKind};
 use crate::init::chain_initialization;
 use crate::io::{GraphFile, PoseGraph};
-use crate::lie::Variable;
+use crate::lie::{SE3, SL4, Variable};
+use crate::values::Key;
 use crate::values::Values;
 
 /// A factor graph, its initial values and the file it came from.
@@ -56,6 +57,39 @@ impl Problem {
             file,
         })
     }
+    /// Replaces the initial values by a linear synchronization ([`crate::init::linear_sync_se3`]
+    /// or [`crate::init::linear_sync_sl4`]) rooted at the first fixed id (its current value kept).
+    ///
+    /// # Errors
+    /// Solver failures; for SL(4) a solved matrix with `det <= 0`.
+    pub fn initialize_by_sync(&mut self) -> Result<()> {
+        let root = self
+            .graph
+            .fixed()
+            .iter()
+            .next()
+            .copied()
+            .or_else(|| self.values.ids().next())
+            .ok_or(crate::Error::NotEnoughData("no vertices".into()))?;
+        let mut values = Values::new();
+        match &self.file {
+            GraphFile::Se3 { graph, .. } => {
+                let r: SE3 = self.values.get_id::<SE3>(root)?.clone();
+                for (k, x) in crate::init::linear_sync_se3(&graph.edges, root, &r)? {
+                    values.insert(Key::<SE3>::new(k), x);
+                }
+            }
+            GraphFile::Sl4(graph) => {
+                let r: SL4 = self.values.get_id::<SL4>(root)?.clone();
+                for (k, x) in crate::init::linear_sync_sl4(&graph.edges, root, &r)? {
+                    values.insert(Key::<SL4>::new(k), x);
+                }
+            }
+        }
+        self.values = values;
+        Ok(())
+    }
+
     /// The file with its vertices replaced by `values` (for `--out`).
     pub fn file_with_values(&self, values: &Values) -> GraphFile {
         let mut f = self.file.clone();

@@ -437,3 +437,31 @@ fn noise_models_whiten_consistently() {
             .is_err()
     );
 }
+
+#[test]
+fn sync_initialization_converges_on_sphere2500() {
+    let path = common::gtsam_data().join("sphere2500.txt");
+    let mut problem = Problem::from_file(read_graph(&path).expect("read")).expect("problem");
+    let chain_error = problem.graph.error(&problem.values).expect("e");
+    problem.initialize_by_sync().expect("sync");
+    let sync_error = problem.graph.error(&problem.values).expect("e");
+    eprintln!("sphere2500 initial error: chain {chain_error}, linear sync {sync_error}");
+    assert!(sync_error < chain_error);
+    let sol = Optimizer::default()
+        .optimize(&problem.graph, problem.values.clone())
+        .expect("opt");
+    eprintln!(
+        "from sync: final {} in {} iterations",
+        sol.final_error, sol.iterations
+    );
+    assert!(sol.final_error < 1133.02 * (1.0 + REL_TOL));
+}
+
+#[cfg(feature = "serde")]
+#[test]
+fn groups_serialize() {
+    let x = SL4::exp(&DVector::from_element(15, 0.1));
+    let s = serde_json::to_string(&x).expect("ser");
+    let y: SL4 = serde_json::from_str(&s).expect("de");
+    assert_eq!(x, y);
+}
