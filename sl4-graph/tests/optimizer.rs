@@ -463,5 +463,6 @@ fn groups_serialize() {
     let x = SL4::exp(&DVector::from_element(15, 0.1));
     let s = serde_json::to_string(&x).expect("ser");
     let y: SL4 = serde_json::from_str(&s).expect("de");
-    assert_eq!(x, y);
+    // serde_json's default float parsing may differ in the last bit
+    assert!((x.matrix() - y.matrix()).amax() < 1e-15);
 }
