@@ -139,6 +139,23 @@ mod tests {
     }
 
     #[test]
+    fn extreme_concentrations() {
+        // 1 - R_bar down to 1e-12 (kappa ~ (d-1) 5e11): the complement form keeps the solve exact.
+        for &d in &[2usize, 3, 64, 1024, 4096] {
+            for &gap in &[1e-3, 1e-6, 1e-9, 1e-12] {
+                let k = solve_kappa(d, 1.0 - gap).expect("solves");
+                let c = mean_resultant_length_pair(d, k).complement;
+                // 1 - (1 - gap) is exact in f64 for these gaps up to rounding of the literal.
+                let exact_gap = 1.0 - (1.0 - gap);
+                assert!(
+                    (c - exact_gap).abs() <= 1e-12 * exact_gap,
+                    "d={d} gap={gap}: {c}"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn zero_and_invalid() {
         assert_eq!(solve_kappa(5, 0.0), Ok(0.0));
         assert!(solve_kappa(5, 1.0).is_err());

@@ -91,9 +91,12 @@
 //! ## Peers
 //!
 //! `scipy.stats.vonmises_fisher` (scipy 1.17) agrees with this crate's fit and log-density for
-//! `d <= 64` (tests in `tests/peers.rs`). Its `fit` is **unreliable for `d >= 70`**: there it
-//! silently returns `kappa = 0` (the Bessel functions it uses overflow/underflow), so it is not
-//! compared there; `mpmath` is the reference for large `d` instead.
+//! `d <= 64` (tests in `tests/peers.rs`: kappa to 1e-8 relative, observed ~1e-13; log-density
+//! to 1e-9, observed ~6e-14). Its `fit` is **unreliable for `d >= 70`**: there (checked with
+//! scipy 1.17.1, e.g. `d = 70, 128, 512` at `kappa = 200`) it returns `kappa = 1e-8`, the lower
+//! end of its root bracket, i.e. effectively 0, with only a `RuntimeWarning` (its ratio of
+//! exponentially scaled Bessel functions `ive` becomes 0/0). So it is not compared there;
+//! `mpmath` is the reference for large `d` instead.
 //!
 //! ## Sampling
 //!
@@ -104,7 +107,10 @@
 //! ## Batch
 //!
 //! [`fit_batch`] and [`fit_batch_regularized`] fit many places at once on all cores (feature
-//! `rayon`, on by default). Feature `serde` derives `Serialize`/`Deserialize` for [`VmfStats`],
+//! `rayon`, on by default). A 1024-d fit is bound by memory traffic (it reads 8 KiB of `f64`
+//! resultant and writes 4 KiB of `f32` mean; the kappa solve is ~0.3 us), so
+//! [`fit_batch_into`] / [`fit_batch_regularized_into`], which refit into the mean buffers of a
+//! previous result (no allocation, no page faults), are the fast path for refitting a map. Feature `serde` derives `Serialize`/`Deserialize` for [`VmfStats`],
 //! [`Vmf`] and [`VmfPrior`].
 //!
 //! ## Example
