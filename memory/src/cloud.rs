@@ -108,35 +108,69 @@ pub fn backproject_mask(
             actual: c.data.len(),
         });
     }
-    let m = mask.eroded(params.erode_radius);
-    let usable = |i: usize| {
-        m.data[i] && {
+    // work inside the mask's bounding box (pixels outside it are unset, so cropping does not
+    // change the erosion)
+    let (wu, hu) = (w as usize, h as usize);
+    let (mut u0, mut u1, mut v0, mut v1) = (wu, 0usize, hu, 0usize);
+    for v in 0..hu {
+        let row = &mask.data[v * wu..(v + 1) * wu];
+        if let (Some(a), Some(b)) = (row.iter().position(|&x| x), row.iter().rposition(|&x| x)) {
+            u0 = u0.min(a);
+            u1 = u1.max(b + 1);
+            v0 = v0.min(v);
+            v1 = v1.max(v + 1);
+        }
+    }
+    if u0 >= u1 {
+        return Ok(MaskCloud::default());
+    }
+    let (cw, ch) = (u1 - u0, v1 - v0);
+    let mut crop = Vec::with_capacity(cw * ch);
+    for v in v0..v1 {
+        crop.extend_from_slice(&mask.data[v * wu + u0..v * wu + u1]);
+    }
+    // erosion clears pixels whose window leaves the crop: outside it the mask is unset, and at
+    // the image border the crop border is the image border, so this equals eroding the full mask
+    let cropped = Mask {
+        width: cw as u32,
+        height: ch as u32,
+        data: crop,
+    }
+    .eroded(params.erode_radius);
+    let usable = |cu: usize, cv: usize| {
+        let i = (cv + v0) * wu + cu + u0;
+        cropped.data[cv * cw + cu] && {
             let d = depth.data[i];
             d.is_finite() && d > 0.0 && confidence.is_none_or(|c| c.data[i] >= threshold)
         }
     };
-    let count = (0..n).filter(|&i| usable(i)).count();
+    let mut count = 0usize;
+    for cv in 0..ch {
+        for cu in 0..cw {
+            count += usize::from(usable(cu, cv));
+        }
+    }
     if count == 0 {
         return Ok(MaskCloud::default());
     }
     let stride = ((count as f64 / params.max_points.max(1) as f64)
         .sqrt()
-        .ceil() as u32)
+        .ceil() as usize)
         .max(1);
     let mut camera = Vec::with_capacity(count.min(params.max_points * 2));
     let mut world = Vec::with_capacity(camera.capacity());
     // grid position of each sample (for the spacing estimate)
-    let gw = w.div_ceil(stride) as usize;
-    let mut slot = vec![u32::MAX; gw * h.div_ceil(stride) as usize];
-    for v in (0..h).step_by(stride as usize) {
-        for u in (0..w).step_by(stride as usize) {
-            let i = v as usize * w as usize + u as usize;
-            if !usable(i) {
+    let gw = cw.div_ceil(stride);
+    let mut slot = vec![u32::MAX; gw * ch.div_ceil(stride)];
+    for cv in (0..ch).step_by(stride) {
+        for cu in (0..cw).step_by(stride) {
+            if !usable(cu, cv) {
                 continue;
             }
-            let pc = intrinsics.backproject(u, v, f64::from(depth.data[i]));
+            let (u, v) = ((cu + u0) as u32, (cv + v0) as u32);
+            let pc = intrinsics.backproject(u, v, f64::from(depth.data[(cv + v0) * wu + cu + u0]));
             if let Some(pw) = transform_point(world_from_camera, &pc) {
-                slot[(v / stride) as usize * gw + (u / stride) as usize] = world.len() as u32;
+                slot[(cv / stride) * gw + cu / stride] = world.len() as u32;
                 camera.push(pc);
                 world.push(pw);
             }
@@ -211,7 +245,11 @@ impl Hasher for VoxelHasher {
         }
     }
     fn write_u64(&mut self, k: u64) {
-        self.0 = (k ^ (k >> 29)).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        // splitmix64 finalizer: every key bit reaches the low (bucket) bits
+        let mut z = k.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        self.0 = z ^ (z >> 31);
     }
 }
 type VoxelMap<V> = HashMap<u64, V, BuildHasherDefault<VoxelHasher>>;

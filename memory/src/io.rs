@@ -7,14 +7,33 @@ use std::path::{Path, PathBuf};
 use crate::error::{MemoryError, Result, io_err};
 use crate::image::{FloatImage, RgbImage};
 
-/// 64-bit FNV-1a hash (record checksums; catches torn writes, not adversaries).
+/// 64-bit checksum (catches torn writes and bit flips, not adversaries): FNV-1a-style mixing of
+/// 8-byte little-endian words in 4 independent lanes (fast on megabyte depth maps), then the tail
+/// bytes and the length.
 pub(crate) fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    const P: u64 = 0x0000_0100_0000_01b3;
+    let mut lanes = [
+        0xcbf2_9ce4_8422_2325u64,
+        0x8422_2325_cbf2_9ce4,
+        0x9e37_79b9_7f4a_7c15,
+        0x7f4a_7c15_9e37_79b9,
+    ];
+    let chunks = bytes.chunks_exact(32);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (k, lane) in lanes.iter_mut().enumerate() {
+            let mut w = [0u8; 8];
+            w.copy_from_slice(&c[k * 8..k * 8 + 8]);
+            *lane = (*lane ^ u64::from_le_bytes(w)).wrapping_mul(P);
+            *lane ^= *lane >> 29;
+        }
     }
-    h
+    let mut h =
+        lanes[0] ^ lanes[1].rotate_left(17) ^ lanes[2].rotate_left(31) ^ lanes[3].rotate_left(47);
+    for &b in tail {
+        h = (h ^ u64::from(b)).wrapping_mul(P);
+    }
+    (h ^ bytes.len() as u64).wrapping_mul(P)
 }
 
 /// fsync a folder so that a rename inside it is durable.

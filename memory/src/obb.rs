@@ -27,7 +27,7 @@ pub enum BoxFit {
     /// The tightest box among: the gravity-aligned box (vertical = world up, footprint = the
     /// minimum-area rectangle of the points projected on the ground plane: rotating calipers over
     /// the 2-D convex hull, exact for a fixed vertical), and the tilted candidates (the PCA box and
-    /// the caliper boxes about each principal axis). A tilted candidate wins only when its volume
+    /// the caliper box about the principal axis nearest the vertical). A tilted candidate wins only when its volume
     /// is below [`GRAVITY_PRIOR`] times the gravity-aligned one.
     #[default]
     MinVolume,
@@ -244,9 +244,22 @@ impl OrientedBox {
                 // triangle: tilted and upright boxes then tie)
                 let mut best = Self::fit_with_vertical(points, up).unwrap_or(pca);
                 let mut best_tilted: Option<Self> = None;
-                let tilted = std::iter::once(pca).chain((0..3).filter_map(|k| {
-                    Self::fit_with_vertical(points, &pca.rotation.column(k).into_owned())
-                }));
+                // tilted candidates: the PCA box and the calipers about the principal axis
+                // nearest the vertical (when it is not the vertical itself)
+                let k = (0..3)
+                    .max_by(|&a, &b| {
+                        let da = pca.rotation.column(a).dot(up).abs();
+                        let db = pca.rotation.column(b).dot(up).abs();
+                        da.total_cmp(&db)
+                    })
+                    .unwrap_or(2);
+                let axis = pca.rotation.column(k).into_owned();
+                let aligned = axis.dot(up).abs() >= (1.0 - 1e-9) * up.norm();
+                let tilted = std::iter::once(pca).chain(
+                    (!aligned)
+                        .then(|| Self::fit_with_vertical(points, &axis))
+                        .flatten(),
+                );
                 for b in tilted {
                     if best_tilted.is_none_or(|t| b.volume() < t.volume()) {
                         best_tilted = Some(b);

@@ -158,9 +158,9 @@ pub struct ObjectMemory {
     cache: HashMap<String, CacheEntry>,
 }
 
-/// Candidates best first: indices with `score >= best - (1 - ratio) |best|`, sorted by score
-/// descending (ties by id). Returns the candidates and the best score.
-pub fn rank_candidates(scores: &[f32], min_score_ratio: f32) -> (Vec<KeyframeId>, f32) {
+/// Candidates best first from a full score vector: `(id, score)` with `score >= best - (1 -
+/// ratio) |best|`, sorted by score descending (ties by id), and the best score.
+pub fn rank_candidates(scores: &[f32], min_score_ratio: f32) -> (Vec<(KeyframeId, f32)>, f32) {
     let best = scores
         .iter()
         .copied()
@@ -170,14 +170,11 @@ pub fn rank_candidates(scores: &[f32], min_score_ratio: f32) -> (Vec<KeyframeId>
         return (Vec::new(), best);
     }
     let cutoff = best - (1.0 - min_score_ratio) * best.abs();
-    let mut c: Vec<KeyframeId> = (0..scores.len() as u32)
-        .filter(|&i| scores[i as usize] >= cutoff)
+    let mut c: Vec<(KeyframeId, f32)> = (0..scores.len() as u32)
+        .map(|i| (i, scores[i as usize]))
+        .filter(|&(_, s)| s >= cutoff)
         .collect();
-    c.sort_by(|&a, &b| {
-        scores[b as usize]
-            .total_cmp(&scores[a as usize])
-            .then(a.cmp(&b))
-    });
+    c.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
     (c, best)
 }
 
@@ -361,8 +358,8 @@ impl ObjectMemory {
             });
         }
         normalize_embedding(&mut t, "text embedding")?;
-        let scores = crate::score::cosine_scores(self.store.embeddings(), self.store.dim(), &t);
-        let (result, stats) = self.resolve(&q, &scores, segmenter)?;
+        let (cands, _best) = self.store.candidates(&t, self.config.min_score_ratio)?;
+        let (result, stats) = self.resolve(&q, &cands, segmenter)?;
         self.cache.insert(
             q.clone(),
             CacheEntry {
@@ -378,22 +375,22 @@ impl ObjectMemory {
         })
     }
 
-    /// The candidate walk given the keyframe scores (no cache; public for benchmarks and tools).
+    /// The candidate walk over `(keyframe, similarity)` candidates, best first (see
+    /// [`KeyframeStore::candidates`] and [`rank_candidates`]); no cache.
     pub fn resolve(
         &self,
         prompt: &str,
-        scores: &[f32],
+        cands: &[(KeyframeId, f32)],
         segmenter: &impl Segmenter,
     ) -> Result<(QueryResult, QueryStats)> {
         let cfg = &self.config;
-        let (cands, _best) = rank_candidates(scores, cfg.min_score_ratio);
         let mut stats = QueryStats {
             candidates: cands.len(),
             ..QueryStats::default()
         };
         let mut instances: Vec<ObjectInstance> = Vec::new();
         let mut empty_run = 0usize;
-        for &c in &cands {
+        for &(c, similarity) in cands {
             if stats.segmenter_calls >= cfg.max_segmenter_calls
                 || empty_run >= cfg.max_consecutive_empty
             {
@@ -412,16 +409,29 @@ impl ObjectMemory {
                 stats.skipped_unposed += 1;
                 continue;
             };
-            let depth = self.store.load_depth(c)?;
-            if instances.iter().any(|i| {
-                frustum_sees(
+            // depth is read only when some mapped instance falls in this frustum
+            let mut depth: Option<FloatImage> = None;
+            let mut seen = false;
+            for i in &instances {
+                let tol = cfg.occlusion_tolerance;
+                if !frustum_sees(&i.bbox, &camera_from_world, &meta.intrinsics, None, tol) {
+                    continue;
+                }
+                if depth.is_none() {
+                    depth = Some(self.store.load_depth(c)?);
+                }
+                if frustum_sees(
                     &i.bbox,
                     &camera_from_world,
                     &meta.intrinsics,
-                    Some(&depth),
-                    cfg.occlusion_tolerance,
-                )
-            }) {
+                    depth.as_ref(),
+                    tol,
+                ) {
+                    seen = true;
+                    break;
+                }
+            }
+            if seen {
                 stats.skipped_seen += 1;
                 continue;
             }
@@ -433,9 +443,21 @@ impl ObjectMemory {
                     source,
                 })?;
             stats.segmenter_calls += 1;
+            let kept: Vec<&crate::image::ScoredMask> = masks
+                .iter()
+                .filter(|m| m.score >= cfg.mask_score_threshold)
+                .collect();
+            if kept.is_empty() {
+                empty_run += 1;
+                continue;
+            }
+            let depth = match depth {
+                Some(d) => d,
+                None => self.store.load_depth(c)?,
+            };
             let confidence = self.store.load_confidence(c)?;
             let mut found = 0usize;
-            for m in masks.iter().filter(|m| m.score >= cfg.mask_score_threshold) {
+            for m in kept {
                 let cloud = backproject_mask(
                     &m.mask,
                     &depth,
@@ -453,7 +475,7 @@ impl ObjectMemory {
                     keyframe: c,
                     node: meta.node,
                     mask_score: m.score,
-                    similarity: scores[c as usize],
+                    similarity,
                     camera_points: cloud.camera,
                 };
                 let Some(bbox) = OrientedBox::fit(&cloud.world, cfg.box_fit, &cfg.up) else {

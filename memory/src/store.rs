@@ -124,6 +124,7 @@ pub struct KeyframeStore {
     root: PathBuf,
     dim: usize,
     embeddings: Vec<f32>,
+    quantized: crate::score::QuantizedRows,
     keyframes: Vec<KeyframeMeta>,
     nodes: HashMap<NodeId, Matrix4<f64>>,
     node_epoch: u64,
@@ -221,6 +222,7 @@ impl KeyframeStore {
             root,
             dim,
             embeddings: Vec::new(),
+            quantized: crate::score::QuantizedRows::new(dim),
             keyframes: Vec::new(),
             nodes: HashMap::new(),
             node_epoch: 0,
@@ -310,6 +312,7 @@ impl KeyframeStore {
         Ok(Self {
             root,
             dim,
+            quantized: crate::score::QuantizedRows::from_matrix(&embeddings, dim),
             embeddings,
             keyframes,
             nodes,
@@ -518,6 +521,7 @@ impl KeyframeStore {
                 source: e,
             });
         }
+        self.quantized.push(&embedding);
         self.embeddings.extend_from_slice(&embedding);
         self.keyframes.push(meta);
         Ok(id)
@@ -596,6 +600,22 @@ impl KeyframeStore {
             return Ok(None);
         }
         read_float_image(&self.kf_path(id, "confidence.f32")?).map(Some)
+    }
+
+    /// Keyframes whose cosine with the query is at least `best - (1 - ratio)|best|`, with their
+    /// exact scores, best first, and the best score. A first pass runs over an `i8` copy of the
+    /// matrix with a per-row error bound, so the set is exactly the one full `f32` scoring gives.
+    pub fn candidates(&self, query: &[f32], ratio: f32) -> Result<(Vec<(KeyframeId, f32)>, f32)> {
+        if query.len() != self.dim {
+            return Err(MemoryError::SizeMismatch {
+                what: "query embedding",
+                expected: self.dim,
+                actual: query.len(),
+            });
+        }
+        let mut q = query.to_vec();
+        normalize_embedding(&mut q, "query embedding")?;
+        Ok(self.quantized.candidates(&self.embeddings, &q, ratio))
     }
 
     /// Cosine scores of a query embedding against every keyframe (`scores[i] = <e_i, q / |q|>`).

@@ -297,3 +297,32 @@ proptest! {
         }
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(32))]
+    /// The i8 first pass with its error bound returns exactly the candidates of full f32 scoring.
+    #[test]
+    fn quantized_candidates_equal_exact_ranking(seed in 0u64..1_000_000, ratio in 0.5f32..0.999) {
+        use memory::score::QuantizedRows;
+        let dim = 96;
+        let n = 500;
+        let mut h = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let mut next = move || { h ^= h << 13; h ^= h >> 7; h ^= h << 17; ((h >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) as f32 };
+        // clustered rows so that many scores are close to the best
+        let base: Vec<f32> = (0..dim).map(|_| next()).collect();
+        let mut m = Vec::new();
+        for _ in 0..n {
+            let mut row: Vec<f32> = base.iter().map(|b| b + 0.3 * next()).collect();
+            memory::store::normalize_embedding(&mut row, "row").unwrap();
+            m.extend(row);
+        }
+        let mut q: Vec<f32> = base.iter().map(|b| b + 0.5 * next()).collect();
+        memory::store::normalize_embedding(&mut q, "q").unwrap();
+        let qr = QuantizedRows::from_matrix(&m, dim);
+        let (fast, best_fast) = qr.candidates(&m, &q, ratio);
+        let scores = memory::score::cosine_scores(&m, dim, &q);
+        let (slow, best_slow) = memory::query::rank_candidates(&scores, ratio);
+        prop_assert_eq!(best_fast, best_slow);
+        prop_assert_eq!(fast, slow);
+    }
+}
