@@ -381,3 +381,41 @@ pub(crate) fn shortest_path_on_grid(
     pts.push(b);
     Some(pts)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn line_of_sight_blocks_on_obstacles_and_corners() {
+        let w = 5;
+        let mut free = vec![true; 25];
+        assert!(line_of_sight(&free, w, (0, 0), (4, 4)));
+        free[2 * w + 2] = false;
+        assert!(!line_of_sight(&free, w, (0, 0), (4, 4)));
+        assert!(line_of_sight(&free, w, (0, 0), (4, 0)));
+        // Exactly through a corner between two blocked cells: blocked.
+        let mut f2 = vec![true; 4];
+        f2[1] = false;
+        f2[2] = false;
+        assert!(!line_of_sight(&f2, 2, (0, 0), (1, 1)));
+    }
+
+    #[test]
+    fn theta_star_is_any_angle_on_an_empty_grid() {
+        let g = FloorGrid {
+            origin: Point2::new(0.0, 0.0),
+            resolution: 0.1,
+            width: 100,
+            height: 60,
+            traversable: vec![true; 6000],
+            room: vec![None; 6000],
+        };
+        let a = Point2::new(0.05, 0.05);
+        let b = Point2::new(9.05, 3.05);
+        let p = shortest_path_on_grid(&g.traversable, g.width, g.height, &g, a, b).unwrap();
+        assert!((polyline_length(&p) - (b - a).norm()).abs() < 1e-9);
+        let c = g.clearance();
+        assert!((c[30 * 100 + 50] - 3.05).abs() < 0.05);
+    }
+}

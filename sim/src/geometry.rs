@@ -449,3 +449,79 @@ pub fn pose_from_rotation(t: Vector3<f64>, r: Rotation3<f64>) -> Isometry3<f64> 
         UnitQuaternion::from_rotation_matrix(&r),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn prim(shape: Shape, pose: Isometry3<f64>) -> Primitive {
+        Primitive {
+            shape,
+            world_from_local: pose,
+            material: Material::new(Texture::Noise, [0, 0, 0]),
+            surface: Surface::Wall,
+        }
+    }
+
+    #[test]
+    fn analytic_ray_hits() {
+        let o = Point3::new(0.0, 0.0, 0.0);
+        let x = Vector3::x();
+        // Unit cube centred at (5, 0, 0): entry at x = 4.5.
+        let c = prim(
+            Shape::Cuboid {
+                half_extents: Vector3::repeat(0.5),
+            },
+            Isometry3::translation(5.0, 0.0, 0.0),
+        );
+        assert!((c.intersect_ray(&o, &x).unwrap() - 4.5).abs() < 1e-12);
+        assert!(c.intersect_ray(&o, &-x).is_none());
+        // Rotated 45 degrees about z: entry at the vertical edge, x = 5 - sqrt(0.5).
+        let r = prim(
+            Shape::Cuboid {
+                half_extents: Vector3::repeat(0.5),
+            },
+            pose_xyz_yaw(5.0, 0.0, 0.0, std::f64::consts::FRAC_PI_4),
+        );
+        assert!((r.intersect_ray(&o, &x).unwrap() - (5.0 - 0.5f64.sqrt())).abs() < 1e-12);
+        // Sphere radius 1 at (3, 0, 0): entry at 2; twice the direction length halves t.
+        let s = prim(
+            Shape::Sphere { radius: 1.0 },
+            Isometry3::translation(3.0, 0.0, 0.0),
+        );
+        assert!((s.intersect_ray(&o, &x).unwrap() - 2.0).abs() < 1e-12);
+        assert!((s.intersect_ray(&o, &(x * 2.0)).unwrap() - 1.0).abs() < 1e-12);
+        // Vertical cylinder radius 0.5 at (4, 0, 0): side at 3.5; from above: cap at z = 1.
+        let cy = prim(
+            Shape::Cylinder {
+                radius: 0.5,
+                half_height: 1.0,
+            },
+            Isometry3::translation(4.0, 0.0, 0.0),
+        );
+        assert!((cy.intersect_ray(&o, &x).unwrap() - 3.5).abs() < 1e-12);
+        let top = Point3::new(4.0, 0.0, 5.0);
+        assert!((cy.intersect_ray(&top, &-Vector3::z()).unwrap() - 4.0).abs() < 1e-12);
+        // A ray passing beside it misses.
+        assert!(cy.intersect_ray(&Point3::new(0.0, 0.6, 0.0), &x).is_none());
+        assert!(cy.contains(&Point3::new(4.0, 0.0, 0.9)));
+        assert!(!cy.contains(&Point3::new(4.0, 0.0, 1.1)));
+    }
+
+    #[test]
+    fn enclosing_box_and_footprints() {
+        let pts = [Point3::new(0.0, 0.0, 0.0), Point3::new(2.0, 1.0, 3.0)];
+        let b = OrientedBox::enclosing(UnitQuaternion::identity(), &pts);
+        assert_eq!(b.center, Point3::new(1.0, 0.5, 1.5));
+        assert_eq!(b.extents, Vector3::new(2.0, 1.0, 3.0));
+        assert!((b.volume() - 6.0).abs() < 1e-12);
+        let f = Footprint::Rect {
+            center: Point2::new(0.0, 0.0),
+            half: nalgebra::Vector2::new(1.0, 0.1),
+            yaw: std::f64::consts::FRAC_PI_2,
+        };
+        assert!(f.contains(0.0, 0.9) && !f.contains(0.9, 0.0));
+        let bb = f.bounds();
+        assert!((bb.width() - 0.2).abs() < 1e-9 && (bb.depth() - 2.0).abs() < 1e-9);
+    }
+}

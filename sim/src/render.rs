@@ -54,12 +54,93 @@ struct Node {
     count: u32,
 }
 
+/// A 4-wide BVH node: bounds of up to four children, stored lane-wise so the four slab tests
+/// vectorize.
+#[derive(Clone, Copy, Debug)]
+struct Node4 {
+    lo: [[f32; 4]; 3],
+    hi: [[f32; 4]; 3],
+    /// Inner child: index into `nodes`; leaf child: first primitive.
+    child: [u32; 4],
+    /// `0`: inner child; `> 0`: leaf with that many primitives; [`LANE_EMPTY`]: unused lane.
+    count: [u32; 4],
+}
+
+const LANE_EMPTY: u32 = u32::MAX;
+
+impl Node4 {
+    const EMPTY: Node4 = Node4 {
+        lo: [[0.0; 4]; 3],
+        hi: [[0.0; 4]; 3],
+        child: [0; 4],
+        count: [LANE_EMPTY; 4],
+    };
+}
+
 /// The render-ready scene (BVH + flattened primitives), built once per world.
 #[derive(Clone, Debug, Default)]
 pub struct Scene {
     prims: Vec<RtPrim>,
     meta: Vec<PrimMeta>,
-    nodes: Vec<Node>,
+    nodes: Vec<Node4>,
+}
+
+/// Collapses a binary BVH into a 4-wide one (each node takes its children and, while fewer than
+/// four, replaces the inner child of largest surface area by its two children).
+fn collapse(bin: &[Node]) -> Vec<Node4> {
+    let mut out = vec![Node4::EMPTY];
+    let set_lane = |n: &mut Node4, lane: usize, b: &Node| {
+        for a in 0..3 {
+            n.lo[a][lane] = b.lo[a];
+            n.hi[a][lane] = b.hi[a];
+        }
+    };
+    if bin.is_empty() {
+        return out;
+    }
+    if bin[0].count > 0 {
+        set_lane(&mut out[0], 0, &bin[0]);
+        out[0].child[0] = bin[0].first;
+        out[0].count[0] = bin[0].count;
+        return out;
+    }
+    let mut work = vec![(0usize, 0usize)];
+    while let Some((b, o)) = work.pop() {
+        let first = bin[b].first as usize;
+        let mut kids = vec![first, first + 1];
+        while kids.len() < 4 {
+            let pick = kids
+                .iter()
+                .enumerate()
+                .filter(|(_, k)| bin[**k].count == 0)
+                .max_by(|x, y| {
+                    half_area(&bin[*x.1].lo, &bin[*x.1].hi)
+                        .total_cmp(&half_area(&bin[*y.1].lo, &bin[*y.1].hi))
+                })
+                .map(|(i, _)| i);
+            let Some(i) = pick else { break };
+            let k = kids.remove(i);
+            let f = bin[k].first as usize;
+            kids.push(f);
+            kids.push(f + 1);
+        }
+        let mut node = Node4::EMPTY;
+        for (lane, &k) in kids.iter().enumerate() {
+            set_lane(&mut node, lane, &bin[k]);
+            if bin[k].count > 0 {
+                node.child[lane] = bin[k].first;
+                node.count[lane] = bin[k].count;
+            } else {
+                let ni = out.len();
+                out.push(Node4::EMPTY);
+                node.child[lane] = ni as u32;
+                node.count[lane] = 0;
+                work.push((k, ni));
+            }
+        }
+        out[o] = node;
+    }
+    out
 }
 
 #[inline]
@@ -461,7 +542,11 @@ impl Scene {
                 }
             })
             .collect();
-        Scene { prims, meta, nodes }
+        Scene {
+            prims,
+            meta,
+            nodes: collapse(&nodes),
+        }
     }
 
     /// Closest hit along `o + t d` with `T_MIN < t < tmax`: (t, index into self.prims).
@@ -474,72 +559,72 @@ impl Scene {
         let oi = [o[0] * inv[0], o[1] * inv[1], o[2] * inv[2]];
         let mut best_t = tmax;
         let mut best_i = usize::MAX;
-        let mut stack = [0u32; 64];
+        let mut stack_node = [0u32; 96];
+        let mut stack_t = [0f32; 96];
         let mut sp = 0usize;
         let mut node = 0usize;
         loop {
             let n = &self.nodes[node];
-            if n.count > 0 {
-                let f = n.first as usize;
-                for k in f..f + n.count as usize {
-                    if let Some(t) = self.prims[k].intersect(o, d, best_t) {
-                        best_t = t;
-                        best_i = k;
-                    }
+            // Four slab tests, lane-wise (t = lo * inv - o * inv).
+            let mut t0 = [0f32; 4];
+            let mut t1 = [best_t; 4];
+            for a in 0..3 {
+                for l in 0..4 {
+                    let x0 = n.lo[a][l] * inv[a] - oi[a];
+                    let x1 = n.hi[a][l] * inv[a] - oi[a];
+                    t0[l] = fmax(t0[l], fmin(x0, x1));
+                    t1[l] = fmin(t1[l], fmax(x0, x1));
                 }
-            } else {
-                let a = n.first as usize;
-                let ta = self.slab(a, oi, inv, best_t);
-                let tb = self.slab(a + 1, oi, inv, best_t);
-                match (ta, tb) {
-                    (Some(x), Some(y)) => {
-                        let (near, far) = if x <= y { (a, a + 1) } else { (a + 1, a) };
-                        if sp < stack.len() {
-                            stack[sp] = far as u32;
-                            sp += 1;
+            }
+            // Hit lanes sorted by entry distance (insertion sort of at most 4).
+            let mut hits = [(0f32, 0usize); 4];
+            let mut nh = 0;
+            for l in 0..4 {
+                if n.count[l] != LANE_EMPTY && t0[l] <= t1[l] {
+                    let mut j = nh;
+                    while j > 0 && hits[j - 1].0 > t0[l] {
+                        hits[j] = hits[j - 1];
+                        j -= 1;
+                    }
+                    hits[j] = (t0[l], l);
+                    nh += 1;
+                }
+            }
+            // Leaves now (near to far), inner children onto the stack (far first).
+            for &(t, l) in &hits[..nh] {
+                let c = n.count[l];
+                if c > 0 && t <= best_t {
+                    let f = n.child[l] as usize;
+                    for k in f..f + c as usize {
+                        if let Some(tk) = self.prims[k].intersect(o, d, best_t) {
+                            best_t = tk;
+                            best_i = k;
                         }
-                        node = near;
-                        continue;
                     }
-                    (Some(_), None) => {
-                        node = a;
-                        continue;
-                    }
-                    (None, Some(_)) => {
-                        node = a + 1;
-                        continue;
-                    }
-                    (None, None) => {}
                 }
             }
-            if sp == 0 {
-                break;
+            for &(t, l) in hits[..nh].iter().rev() {
+                if n.count[l] == 0 && t <= best_t && sp < stack_node.len() {
+                    stack_node[sp] = n.child[l];
+                    stack_t[sp] = t;
+                    sp += 1;
+                }
             }
-            sp -= 1;
-            node = stack[sp] as usize;
+            // Next node: the nearest pending one still in front of the best hit.
+            let mut next = None;
+            while sp > 0 {
+                sp -= 1;
+                if stack_t[sp] <= best_t {
+                    next = Some(stack_node[sp] as usize);
+                    break;
+                }
+            }
+            match next {
+                Some(nx) => node = nx,
+                None => break,
+            }
         }
         (best_i != usize::MAX).then_some((best_t, best_i))
-    }
-
-    #[inline(always)]
-    fn slab(&self, ni: usize, oi: [f32; 3], inv: [f32; 3], tmax: f32) -> Option<f32> {
-        let n = &self.nodes[ni];
-        // t = lo * inv - o * inv; min/max written as compares so they compile to minss/maxss.
-        let tx0 = n.lo[0] * inv[0] - oi[0];
-        let tx1 = n.hi[0] * inv[0] - oi[0];
-        let ty0 = n.lo[1] * inv[1] - oi[1];
-        let ty1 = n.hi[1] * inv[1] - oi[1];
-        let tz0 = n.lo[2] * inv[2] - oi[2];
-        let tz1 = n.hi[2] * inv[2] - oi[2];
-        let t0 = fmax(
-            fmax(fmin(tx0, tx1), fmin(ty0, ty1)),
-            fmax(fmin(tz0, tz1), 0.0),
-        );
-        let t1 = fmin(
-            fmin(fmax(tx0, tx1), fmax(ty0, ty1)),
-            fmin(fmax(tz0, tz1), tmax),
-        );
-        (t0 <= t1).then_some(t0)
     }
 }
 

@@ -179,3 +179,27 @@ fn projection_round_trips_with_the_integer_pixel_convention() {
     assert_eq!((s.width, s.height), (259, 147));
     assert!((s.hfov_deg() - k.hfov_deg()).abs() < 1e-9);
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+    /// The BVH (f32) returns the same closest hit as the brute-force f64 search for random rays from
+    /// random free points at random heights.
+    #[test]
+    fn bvh_matches_brute_force_for_random_rays(
+        fx in 0.0f64..1.0, fy in 0.0f64..1.0, z in 0.1f64..2.4,
+        az in -std::f64::consts::PI..std::f64::consts::PI, el in -1.5f64..1.5,
+    ) {
+        let (w, _) = fixture();
+        let b = w.bounds();
+        let o = Point3::new(b.x0 + fx * b.width(), b.y0 + fy * b.depth(), z);
+        proptest::prop_assume!(!w.point_in_solid(&o));
+        let d = nalgebra::Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+        let fast = sim::cast_ray(w, &o, &d);
+        let slow = brute_force(w, &o, &d);
+        match (fast, slow) {
+            (None, None) => {}
+            (Some(f), Some((t, _))) => proptest::prop_assert!((f.t - t).abs() <= 1e-4 * t + 1e-3, "{} vs {}", f.t, t),
+            (f, s) => proptest::prop_assert!(false, "bvh {:?} vs brute force {:?}", f, s),
+        }
+    }
+}
