@@ -63,7 +63,10 @@ pub enum ProbeError {
 pub type ProbeResult<T> = std::result::Result<T, ProbeError>;
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> ProbeError + '_ {
-    move |source| ProbeError::Io { path: path.to_path_buf(), source }
+    move |source| ProbeError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// Dataset split of a frame.
@@ -111,24 +114,57 @@ impl Dataset {
                 Some("train") => Split::Train,
                 Some("val") => Split::Val,
                 Some("test") => Split::Test,
-                _ => return Err(ProbeError::Dataset(format!("split.txt line {}: `{line}`: want `<train|val|test> <scene> <name>`", i + 1))),
+                _ => {
+                    return Err(ProbeError::Dataset(format!(
+                        "split.txt line {}: `{line}`: want `<train|val|test> <scene> <name>`",
+                        i + 1
+                    )));
+                }
             };
             if f.len() != 3 {
-                return Err(ProbeError::Dataset(format!("split.txt line {}: `{line}`: want 3 fields", i + 1)));
+                return Err(ProbeError::Dataset(format!(
+                    "split.txt line {}: `{line}`: want 3 fields",
+                    i + 1
+                )));
             }
-            entries.push(DatasetEntry { split, scene: f[1].to_string(), name: f[2].to_string() });
+            entries.push(DatasetEntry {
+                split,
+                scene: f[1].to_string(),
+                name: f[2].to_string(),
+            });
         }
         for s in [Split::Train, Split::Test] {
             if !entries.iter().any(|e| e.split == s) {
-                return Err(ProbeError::Dataset(format!("split.txt has no {s:?} frames")));
+                return Err(ProbeError::Dataset(format!(
+                    "split.txt has no {s:?} frames"
+                )));
             }
         }
-        let scenes = |s: Split| entries.iter().filter(|e| e.split == s).map(|e| e.scene.clone()).collect::<BTreeSet<_>>();
-        let (tr, va, te) = (scenes(Split::Train), scenes(Split::Val), scenes(Split::Test));
-        if let Some(s) = tr.intersection(&te).next().or_else(|| va.intersection(&te).next()) {
-            return Err(ProbeError::Dataset(format!("scene `{s}` is in the test split and in train/val")));
+        let scenes = |s: Split| {
+            entries
+                .iter()
+                .filter(|e| e.split == s)
+                .map(|e| e.scene.clone())
+                .collect::<BTreeSet<_>>()
+        };
+        let (tr, va, te) = (
+            scenes(Split::Train),
+            scenes(Split::Val),
+            scenes(Split::Test),
+        );
+        if let Some(s) = tr
+            .intersection(&te)
+            .next()
+            .or_else(|| va.intersection(&te).next())
+        {
+            return Err(ProbeError::Dataset(format!(
+                "scene `{s}` is in the test split and in train/val"
+            )));
         }
-        let ds = Self { root: root.to_path_buf(), entries };
+        let ds = Self {
+            root: root.to_path_buf(),
+            entries,
+        };
         for e in &ds.entries {
             for p in [ds.image_path(e), ds.mask_path(e)] {
                 if !p.is_file() {
@@ -168,18 +204,27 @@ impl Dataset {
     /// The ground mask of a frame.
     pub fn mask(&self, e: &DatasetEntry) -> ProbeResult<GroundMask> {
         let (w, h, data) = read_netpbm(&self.mask_path(e), 1)?;
-        Ok(GroundMask::new(h, w, data.into_iter().map(|v| v != 0).collect())?)
+        Ok(GroundMask::new(
+            h,
+            w,
+            data.into_iter().map(|v| v != 0).collect(),
+        )?)
     }
 }
 
 /// Reads a binary Netpbm file: P6 (`channels = 3`) or P5 (`channels = 1`), maxval 255.
 pub fn read_netpbm(path: &Path, channels: usize) -> ProbeResult<(usize, usize, Vec<u8>)> {
     let mut bytes = Vec::new();
-    std::fs::File::open(path).and_then(|mut f| f.read_to_end(&mut bytes)).map_err(io_err(path))?;
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(io_err(path))?;
     let bad = |m: &str| ProbeError::Dataset(format!("{}: {m}", path.display()));
     let magic = if channels == 3 { b"P6" } else { b"P5" };
     if bytes.len() < 2 || &bytes[..2] != magic {
-        return Err(bad(&format!("not a binary {} file", String::from_utf8_lossy(magic))));
+        return Err(bad(&format!(
+            "not a binary {} file",
+            String::from_utf8_lossy(magic)
+        )));
     }
     let mut pos = 2;
     let mut fields = [0usize; 3];
@@ -200,22 +245,36 @@ pub fn read_netpbm(path: &Path, channels: usize) -> ProbeResult<(usize, usize, V
         while pos < bytes.len() && bytes[pos].is_ascii_digit() {
             pos += 1;
         }
-        *field = std::str::from_utf8(&bytes[start..pos]).ok().and_then(|s| s.parse().ok()).ok_or_else(|| bad("bad header"))?;
+        *field = std::str::from_utf8(&bytes[start..pos])
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| bad("bad header"))?;
     }
     pos += 1; // single whitespace after maxval
     let [w, h, maxval] = fields;
     if maxval != 255 || w == 0 || h == 0 {
-        return Err(bad(&format!("want 8-bit, non-empty; got {w}x{h} maxval {maxval}")));
+        return Err(bad(&format!(
+            "want 8-bit, non-empty; got {w}x{h} maxval {maxval}"
+        )));
     }
     let n = w * h * channels;
     if bytes.len() < pos + n {
-        return Err(bad(&format!("truncated: {} data bytes, need {n}", bytes.len().saturating_sub(pos))));
+        return Err(bad(&format!(
+            "truncated: {} data bytes, need {n}",
+            bytes.len().saturating_sub(pos)
+        )));
     }
     Ok((w, h, bytes[pos..pos + n].to_vec()))
 }
 
 /// Writes a binary Netpbm file (P6 for 3 channels, P5 for 1).
-pub fn write_netpbm(path: &Path, width: usize, height: usize, channels: usize, data: &[u8]) -> ProbeResult<()> {
+pub fn write_netpbm(
+    path: &Path,
+    width: usize,
+    height: usize,
+    channels: usize,
+    data: &[u8],
+) -> ProbeResult<()> {
     let magic = if channels == 3 { "P6" } else { "P5" };
     let mut bytes = format!("{magic}\n{width} {height}\n255\n").into_bytes();
     bytes.extend_from_slice(data);
@@ -264,7 +323,9 @@ impl OnnxTokenSource {
     pub fn new(model: Arc<Model>, fingerprint: String) -> ProbeResult<Self> {
         let m = model.manifest();
         if m.layer_output_name(0).is_none() || m.layer_count == 0 {
-            return Err(ProbeError::Tokens("model manifest has no per-layer token outputs (`layer_outputs`)".into()));
+            return Err(ProbeError::Tokens(
+                "model manifest has no per-layer token outputs (`layer_outputs`)".into(),
+            ));
         }
         let input = m.image_input();
         let pick = |v: Option<&Vec<f32>>, d: f32| -> [f32; 3] {
@@ -275,7 +336,12 @@ impl OnnxTokenSource {
         };
         let mean = pick(input.and_then(|i| i.mean.as_ref()), 0.0);
         let std = pick(input.and_then(|i| i.std.as_ref()), 1.0);
-        Ok(Self { model, fingerprint, mean, std })
+        Ok(Self {
+            model,
+            fingerprint,
+            mean,
+            std,
+        })
     }
 }
 
@@ -308,9 +374,17 @@ impl TokenSource for OnnxTokenSource {
             .map(|t| {
                 let (_, p, c) = t.tokens.dim();
                 if p != t.grid.0 * t.grid.1 {
-                    return Err(ProbeError::Tokens(format!("layer {}: {p} patch tokens for grid {:?}", t.layer, t.grid)));
+                    return Err(ProbeError::Tokens(format!(
+                        "layer {}: {p} patch tokens for grid {:?}",
+                        t.layer, t.grid
+                    )));
                 }
-                Ok(PatchTokens { layer: t.layer, grid: t.grid, channels: c, data: t.tokens.iter().copied().collect() })
+                Ok(PatchTokens {
+                    layer: t.layer,
+                    grid: t.grid,
+                    channels: c,
+                    data: t.tokens.iter().copied().collect(),
+                })
             })
             .collect()
     }
@@ -340,7 +414,10 @@ impl ProbeConfig {
             layers: None,
             hidden: HeadConfig::default().hidden,
             upsample: UpsampleMode::Bilinear,
-            train: TrainConfig { progress: false, ..TrainConfig::default() },
+            train: TrainConfig {
+                progress: false,
+                ..TrainConfig::default()
+            },
             cache_dir,
             heads_dir: None,
         }
@@ -380,10 +457,16 @@ struct CacheMeta {
     layers: Vec<(usize, usize, usize, usize)>, // (layer, rows, cols, channels)
 }
 
-fn dataset_fingerprint(source: &dyn TokenSource, ds: &Dataset, layers: &[usize]) -> ProbeResult<String> {
+fn dataset_fingerprint(
+    source: &dyn TokenSource,
+    ds: &Dataset,
+    layers: &[usize],
+) -> ProbeResult<String> {
     let mut s = format!("{}|{:?}|", source.fingerprint(), layers);
     for e in ds.entries() {
-        let len = std::fs::metadata(ds.image_path(e)).map(|m| m.len()).unwrap_or(0);
+        let len = std::fs::metadata(ds.image_path(e))
+            .map(|m| m.len())
+            .unwrap_or(0);
         s.push_str(&format!("{}:{len};", e.name));
     }
     Ok(s)
@@ -391,33 +474,54 @@ fn dataset_fingerprint(source: &dyn TokenSource, ds: &Dataset, layers: &[usize])
 
 /// Extracts the tokens of `layers` for every frame (one model run per frame) into the cache, unless a
 /// cache with the same fingerprint exists. Returns per layer `(rows, cols, channels)`.
-pub fn build_cache(source: &dyn TokenSource, ds: &Dataset, layers: &[usize], cache_dir: &Path) -> ProbeResult<Vec<(usize, usize, usize)>> {
+pub fn build_cache(
+    source: &dyn TokenSource,
+    ds: &Dataset,
+    layers: &[usize],
+    cache_dir: &Path,
+) -> ProbeResult<Vec<(usize, usize, usize)>> {
     let fingerprint = dataset_fingerprint(source, ds, layers)?;
     let meta_path = cache_dir.join("meta.json");
     if let Ok(text) = std::fs::read_to_string(&meta_path)
         && let Ok(meta) = serde_json::from_str::<CacheMeta>(&text)
         && meta.fingerprint == fingerprint
-        && meta.layers.iter().all(|&(l, ..)| cache_dir.join(format!("layer_{l:03}.f32")).is_file())
+        && meta
+            .layers
+            .iter()
+            .all(|&(l, ..)| cache_dir.join(format!("layer_{l:03}.f32")).is_file())
     {
-        return Ok(meta.layers.iter().map(|&(_, r, c, ch)| (r, c, ch)).collect());
+        return Ok(meta
+            .layers
+            .iter()
+            .map(|&(_, r, c, ch)| (r, c, ch))
+            .collect());
     }
     std::fs::create_dir_all(cache_dir).map_err(io_err(cache_dir))?;
     let mut writers = Vec::new();
     for &l in layers {
         let p = cache_dir.join(format!("layer_{l:03}.f32"));
-        writers.push(BufWriter::new(std::fs::File::create(&p).map_err(io_err(&p))?));
+        writers.push(BufWriter::new(
+            std::fs::File::create(&p).map_err(io_err(&p))?,
+        ));
     }
     let mut dims: Vec<Option<(usize, usize, usize)>> = vec![None; layers.len()];
     for e in ds.entries() {
         let image = ds.image(e)?;
         let taps = source.tokens(&image, layers)?;
         if taps.len() != layers.len() {
-            return Err(ProbeError::Tokens(format!("asked {} layers, got {}", layers.len(), taps.len())));
+            return Err(ProbeError::Tokens(format!(
+                "asked {} layers, got {}",
+                layers.len(),
+                taps.len()
+            )));
         }
         for (k, t) in taps.iter().enumerate() {
             let d = (t.grid.0, t.grid.1, t.channels);
             if t.data.len() != d.0 * d.1 * d.2 || dims[k].is_some_and(|old| old != d) {
-                return Err(ProbeError::Tokens(format!("layer {}: inconsistent token shape {d:?} for frame {}", t.layer, e.name)));
+                return Err(ProbeError::Tokens(format!(
+                    "layer {}: inconsistent token shape {d:?} for frame {}",
+                    t.layer, e.name
+                )));
             }
             dims[k] = Some(d);
             let bytes: Vec<u8> = t.data.iter().flat_map(|v| v.to_le_bytes()).collect();
@@ -427,11 +531,16 @@ pub fn build_cache(source: &dyn TokenSource, ds: &Dataset, layers: &[usize], cac
     for w in &mut writers {
         w.flush().map_err(io_err(cache_dir))?;
     }
-    let dims: Vec<(usize, usize, usize)> = dims.into_iter().map(|d| d.unwrap_or((0, 0, 0))).collect();
+    let dims: Vec<(usize, usize, usize)> =
+        dims.into_iter().map(|d| d.unwrap_or((0, 0, 0))).collect();
     let meta = CacheMeta {
         fingerprint,
         frames: ds.entries().iter().map(|e| e.name.clone()).collect(),
-        layers: layers.iter().zip(&dims).map(|(&l, &(r, c, ch))| (l, r, c, ch)).collect(),
+        layers: layers
+            .iter()
+            .zip(&dims)
+            .map(|(&l, &(r, c, ch))| (l, r, c, ch))
+            .collect(),
     };
     let json = serde_json::to_vec_pretty(&meta).map_err(|e| ProbeError::Tokens(e.to_string()))?;
     ground_head::write_atomic(&meta_path, &json)?;
@@ -439,20 +548,38 @@ pub fn build_cache(source: &dyn TokenSource, ds: &Dataset, layers: &[usize], cac
 }
 
 /// Reads one layer's cached tokens: one `Vec<f32>` per frame, in dataset order.
-pub fn read_cached_layer(cache_dir: &Path, layer: usize, frames: usize, frame_len: usize) -> ProbeResult<Vec<Vec<f32>>> {
+pub fn read_cached_layer(
+    cache_dir: &Path,
+    layer: usize,
+    frames: usize,
+    frame_len: usize,
+) -> ProbeResult<Vec<Vec<f32>>> {
     let p = cache_dir.join(format!("layer_{layer:03}.f32"));
     let bytes = std::fs::read(&p).map_err(io_err(&p))?;
     if bytes.len() != frames * frame_len * 4 {
-        return Err(ProbeError::Tokens(format!("{}: {} bytes, expected {}", p.display(), bytes.len(), frames * frame_len * 4)));
+        return Err(ProbeError::Tokens(format!(
+            "{}: {} bytes, expected {}",
+            p.display(),
+            bytes.len(),
+            frames * frame_len * 4
+        )));
     }
     Ok(bytes
         .chunks_exact(frame_len * 4)
-        .map(|f| f.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+        .map(|f| {
+            f.chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect()
+        })
         .collect())
 }
 
 /// Runs the probe: caches tokens, trains and scores one head per layer under the same budget.
-pub fn run_probe(source: &dyn TokenSource, ds: &Dataset, config: &ProbeConfig) -> ProbeResult<ProbeReport> {
+pub fn run_probe(
+    source: &dyn TokenSource,
+    ds: &Dataset,
+    config: &ProbeConfig,
+) -> ProbeResult<ProbeReport> {
     let layers: Vec<usize> = match &config.layers {
         Some(l) => l.clone(),
         None => (0..source.layer_count()).collect(),
@@ -461,10 +588,17 @@ pub fn run_probe(source: &dyn TokenSource, ds: &Dataset, config: &ProbeConfig) -
         return Err(ProbeError::Tokens("no layers to probe".into()));
     }
     if let Some(&l) = layers.iter().find(|&&l| l >= source.layer_count()) {
-        return Err(ProbeError::Tokens(format!("layer {l} requested, source has {}", source.layer_count())));
+        return Err(ProbeError::Tokens(format!(
+            "layer {l} requested, source has {}",
+            source.layer_count()
+        )));
     }
     let dims = build_cache(source, ds, &layers, &config.cache_dir)?;
-    let masks: Vec<GroundMask> = ds.entries().iter().map(|e| ds.mask(e)).collect::<ProbeResult<_>>()?;
+    let masks: Vec<GroundMask> = ds
+        .entries()
+        .iter()
+        .map(|e| ds.mask(e))
+        .collect::<ProbeResult<_>>()?;
     let (mh, mw) = (masks[0].height, masks[0].width);
     if masks.iter().any(|m| m.height != mh || m.width != mw) {
         return Err(ProbeError::Dataset("masks differ in size".into()));
@@ -473,7 +607,9 @@ pub fn run_probe(source: &dyn TokenSource, ds: &Dataset, config: &ProbeConfig) -
     let mut results = Vec::new();
     for (&layer, &(rows, cols, channels)) in layers.iter().zip(&dims) {
         if rows * patch != mh || cols * patch != mw {
-            return Err(ProbeError::Dataset(format!("layer {layer}: grid {rows}x{cols} at patch {patch} does not cover masks {mh}x{mw}")));
+            return Err(ProbeError::Dataset(format!(
+                "layer {layer}: grid {rows}x{cols} at patch {patch} does not cover masks {mh}x{mw}"
+            )));
         }
         let head_config = HeadConfig {
             in_channels: channels,
@@ -484,7 +620,12 @@ pub fn run_probe(source: &dyn TokenSource, ds: &Dataset, config: &ProbeConfig) -
             image_width: mw,
             special_tokens: 0,
         };
-        let tokens = read_cached_layer(&config.cache_dir, layer, ds.entries().len(), rows * cols * channels)?;
+        let tokens = read_cached_layer(
+            &config.cache_dir,
+            layer,
+            ds.entries().len(),
+            rows * cols * channels,
+        )?;
         let mut sets: [Vec<Sample>; 3] = Default::default();
         for ((e, t), m) in ds.entries().iter().zip(tokens).zip(&masks) {
             let k = match e.split {
@@ -492,21 +633,35 @@ pub fn run_probe(source: &dyn TokenSource, ds: &Dataset, config: &ProbeConfig) -
                 Split::Val => 1,
                 Split::Test => 2,
             };
-            sets[k].push(Sample { tokens: t, mask: m.clone() });
+            sets[k].push(Sample {
+                tokens: t,
+                mask: m.clone(),
+            });
         }
         let out = ground_head::train(&head_config, &sets[0], &sets[1], &config.train)?;
         let test_iou = ground_head::evaluate(&out.head, &sets[2], config.train.batch_size)?.iou();
         if let Some(dir) = &config.heads_dir {
             std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-            out.head.save(&dir.join(format!("head_layer_{layer:03}.safetensors")))?;
+            out.head
+                .save(&dir.join(format!("head_layer_{layer:03}.safetensors")))?;
         }
-        results.push(LayerResult { layer, channels, test_iou, val_iou: out.best_val_iou, epochs: out.history.len(), train_seconds: out.seconds });
+        results.push(LayerResult {
+            layer,
+            channels,
+            test_iou,
+            val_iou: out.best_val_iou,
+            epochs: out.history.len(),
+            train_seconds: out.seconds,
+        });
     }
     let best_layer = results
         .iter()
         .max_by(|a, b| a.test_iou.total_cmp(&b.test_iou))
         .map_or(0, |r| r.layer);
-    Ok(ProbeReport { layers: results, best_layer })
+    Ok(ProbeReport {
+        layers: results,
+        best_layer,
+    })
 }
 
 /// Writes `layer,channels,test_iou,val_iou,epochs,train_seconds,best` rows.
@@ -515,7 +670,13 @@ pub fn write_csv(path: &Path, report: &ProbeReport) -> ProbeResult<()> {
     for r in &report.layers {
         s.push_str(&format!(
             "{},{},{:.6},{:.6},{},{:.2},{}\n",
-            r.layer, r.channels, r.test_iou, r.val_iou, r.epochs, r.train_seconds, u8::from(r.layer == report.best_layer)
+            r.layer,
+            r.channels,
+            r.test_iou,
+            r.val_iou,
+            r.epochs,
+            r.train_seconds,
+            u8::from(r.layer == report.best_layer)
         ));
     }
     ground_head::write_atomic(path, s.as_bytes())?;
@@ -531,7 +692,11 @@ struct Canvas {
 
 impl Canvas {
     fn new(w: usize, h: usize) -> Self {
-        Self { w, h, px: vec![255; w * h * 3] }
+        Self {
+            w,
+            h,
+            px: vec![255; w * h * 3],
+        }
     }
     fn set(&mut self, x: i64, y: i64, c: [u8; 3]) {
         if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
@@ -588,22 +753,59 @@ pub fn render_plot(report: &ProbeReport) -> (usize, usize, Vec<u8>) {
     let y_of = |v: f64| (top as f64 + (1.0 - v.clamp(0.0, 1.0)) * plot_h as f64).round() as i64;
     for k in 0..=10 {
         let y = y_of(k as f64 / 10.0);
-        let shade = if k % 5 == 0 { [150, 150, 150] } else { [220, 220, 220] };
+        let shade = if k % 5 == 0 {
+            [150, 150, 150]
+        } else {
+            [220, 220, 220]
+        };
         c.rect(left as i64 - 4, y, (w - right) as i64, y, shade);
     }
-    c.rect(left as i64 - 1, top as i64, left as i64 - 1, (top + plot_h) as i64, [0, 0, 0]);
-    c.rect(left as i64 - 1, (top + plot_h) as i64, (w - right) as i64, (top + plot_h) as i64, [0, 0, 0]);
+    c.rect(
+        left as i64 - 1,
+        top as i64,
+        left as i64 - 1,
+        (top + plot_h) as i64,
+        [0, 0, 0],
+    );
+    c.rect(
+        left as i64 - 1,
+        (top + plot_h) as i64,
+        (w - right) as i64,
+        (top + plot_h) as i64,
+        [0, 0, 0],
+    );
     for (i, r) in report.layers.iter().enumerate() {
         let x0 = (left + gap / 2 + i * (bar + gap)) as i64;
         let best = r.layer == report.best_layer;
         let color = if best { [230, 120, 20] } else { [60, 110, 190] };
-        let v = if r.test_iou.is_finite() { r.test_iou } else { 0.0 };
-        c.rect(x0, y_of(v), x0 + bar as i64 - 1, (top + plot_h) as i64 - 1, color);
+        let v = if r.test_iou.is_finite() {
+            r.test_iou
+        } else {
+            0.0
+        };
+        c.rect(
+            x0,
+            y_of(v),
+            x0 + bar as i64 - 1,
+            (top + plot_h) as i64 - 1,
+            color,
+        );
         // layer tick: one dot per 5 layers below the axis, a long tick every 5th layer
         let tick = if r.layer % 5 == 0 { 8 } else { 3 };
-        c.rect(x0 + bar as i64 / 2, (top + plot_h) as i64 + 2, x0 + bar as i64 / 2, (top + plot_h + tick) as i64, [0, 0, 0]);
+        c.rect(
+            x0 + bar as i64 / 2,
+            (top + plot_h) as i64 + 2,
+            x0 + bar as i64 / 2,
+            (top + plot_h + tick) as i64,
+            [0, 0, 0],
+        );
         if best {
-            c.star(x0 as f64 + bar as f64 / 2.0, y_of(v) as f64 - 14.0, 11.0, [200, 30, 30]);
+            c.star(
+                x0 as f64 + bar as f64 / 2.0,
+                y_of(v) as f64 - 14.0,
+                11.0,
+                [200, 30, 30],
+            );
         }
     }
     (w, h, c.px)
@@ -621,7 +823,11 @@ fn crc32(data: &[u8]) -> u32 {
     for &b in data {
         crc ^= u32::from(b);
         for _ in 0..8 {
-            crc = if crc & 1 != 0 { (crc >> 1) ^ 0xedb8_8320 } else { crc >> 1 };
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0xedb8_8320
+            } else {
+                crc >> 1
+            };
         }
     }
     !crc

@@ -9,8 +9,8 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use gfm::probe::{
-    Dataset, OnnxTokenSource, ProbeConfig, TokenSource, read_netpbm, run_probe, write_csv, write_netpbm,
-    write_plot_png,
+    Dataset, OnnxTokenSource, ProbeConfig, TokenSource, read_netpbm, run_probe, write_csv,
+    write_netpbm, write_plot_png,
 };
 use gfm::{RgbImage, Runtime, RuntimeConfig};
 use ground_head::{GroundHead, TrainConfig};
@@ -36,7 +36,11 @@ fn write_dataset(dir: &Path, splits: &[(&str, u64)], frames: usize) {
     let k = Intrinsics::from_hfov(W, H, 75.0).unwrap();
     let mut split = String::from("# split scene name\n");
     for &(name, seed) in splits {
-        let world = World::generate(&WorldParams { seed, ..WorldParams::default() }).unwrap();
+        let world = World::generate(&WorldParams {
+            seed,
+            ..WorldParams::default()
+        })
+        .unwrap();
         let poses = world.trajectory(&TrajectoryParams::default()).unwrap();
         let step = (poses.len() / frames).max(1);
         for (i, pose) in poses.iter().step_by(step).take(frames).enumerate() {
@@ -44,9 +48,27 @@ fn write_dataset(dir: &Path, splits: &[(&str, u64)], frames: usize) {
             let mut rgb = f.rgb.clone();
             mark(&mut rgb, &f.traversable);
             let frame = format!("w{seed}_{i:03}");
-            write_netpbm(&dir.join(format!("images/{frame}.ppm")), W as usize, H as usize, 3, &rgb).unwrap();
-            let m: Vec<u8> = f.traversable.iter().map(|&t| if t { 255 } else { 0 }).collect();
-            write_netpbm(&dir.join(format!("masks/{frame}.pgm")), W as usize, H as usize, 1, &m).unwrap();
+            write_netpbm(
+                &dir.join(format!("images/{frame}.ppm")),
+                W as usize,
+                H as usize,
+                3,
+                &rgb,
+            )
+            .unwrap();
+            let m: Vec<u8> = f
+                .traversable
+                .iter()
+                .map(|&t| if t { 255 } else { 0 })
+                .collect();
+            write_netpbm(
+                &dir.join(format!("masks/{frame}.pgm")),
+                W as usize,
+                H as usize,
+                1,
+                &m,
+            )
+            .unwrap();
             split.push_str(&format!("{name} world{seed} {frame}\n"));
         }
     }
@@ -55,7 +77,17 @@ fn write_dataset(dir: &Path, splits: &[(&str, u64)], frames: usize) {
 
 fn planted_model(dir: &Path) -> PathBuf {
     let script = common::root().join("gfm/tests/models/planted_vit.py");
-    let args = [dir.to_str().unwrap(), "--layers", "4", "--planted", "2", "--channels", "32", "--patch", "8"];
+    let args = [
+        dir.to_str().unwrap(),
+        "--layers",
+        "4",
+        "--planted",
+        "2",
+        "--channels",
+        "32",
+        "--patch",
+        "8",
+    ];
     let out = common::run_python(&script, &args);
     assert!(out.contains("\"planted\": 2"), "planted_vit.py said {out}");
     dir.join("planted_vit.onnx")
@@ -78,22 +110,57 @@ fn probe_picks_the_planted_layer_and_its_head_segments_unseen_worlds() {
 
     let data = tmp.path().join("data");
     // Train and val worlds are disjoint from the test worlds.
-    write_dataset(&data, &[("train", 101), ("train", 102), ("val", 103), ("test", 104), ("test", 105)], 10);
+    write_dataset(
+        &data,
+        &[
+            ("train", 101),
+            ("train", 102),
+            ("val", 103),
+            ("test", 104),
+            ("test", 105),
+        ],
+        10,
+    );
     let ds = Dataset::open(&data).unwrap();
 
     let mut config = ProbeConfig::new(tmp.path().join("cache"));
     config.hidden = vec![16, 16, 8];
     config.heads_dir = Some(tmp.path().join("heads"));
-    config.train = TrainConfig { epochs: 12, batch_size: 5, learning_rate: 1e-2, patience: 4, seed: 3, progress: false, ..TrainConfig::default() };
+    config.train = TrainConfig {
+        epochs: 30,
+        batch_size: 5,
+        learning_rate: 1e-2,
+        patience: 6,
+        seed: 3,
+        progress: false,
+        ..TrainConfig::default()
+    };
     let report = run_probe(&source, &ds, &config).unwrap();
-    let table: Vec<(usize, f64)> = report.layers.iter().map(|r| (r.layer, r.test_iou)).collect();
+    let table: Vec<(usize, f64)> = report
+        .layers
+        .iter()
+        .map(|r| (r.layer, r.test_iou))
+        .collect();
     eprintln!("test IoU per layer: {table:?}");
-    assert_eq!(report.best_layer, PLANTED, "probe must pick the planted layer; IoU per layer {table:?}");
+    assert_eq!(
+        report.best_layer, PLANTED,
+        "probe must pick the planted layer; IoU per layer {table:?}"
+    );
     let planted = &report.layers[PLANTED];
-    assert!(planted.test_iou >= 0.9, "planted layer test IoU {} < 0.9 on unseen worlds", planted.test_iou);
+    assert!(
+        planted.test_iou >= 0.9,
+        "planted layer test IoU {} < 0.9 on unseen worlds",
+        planted.test_iou
+    );
     for r in &report.layers {
         if r.layer != PLANTED {
-            assert!(r.test_iou < planted.test_iou - 0.1, "layer {} IoU {} too close to planted {}", r.layer, r.test_iou, planted.test_iou);
+            assert!(
+                r.test_iou < planted.test_iou - 0.1,
+                "layer {} IoU {} too close to planted {}",
+                r.layer,
+                r.test_iou,
+                planted.test_iou
+            );
         }
     }
 
@@ -117,17 +184,37 @@ fn probe_picks_the_planted_layer_and_its_head_segments_unseen_worlds() {
     // the planted layer's head must not call them ground (it follows the tokens, not a layout prior).
     let head = GroundHead::load(&tmp.path().join("heads/head_layer_002.safetensors")).unwrap();
     let (w, h) = (W as usize, H as usize);
-    let wall: Vec<u8> = (0..w * h).flat_map(|i| { let v = 150 + (i / w) as u8 / 4; [v, v - 10, v - 25] }).collect();
+    let wall: Vec<u8> = (0..w * h)
+        .flat_map(|i| {
+            let v = 150 + (i / w) as u8 / 4;
+            [v, v - 10, v - 25]
+        })
+        .collect();
     let table: Vec<u8> = (0..w * h)
-        .flat_map(|i| if i / w > h / 3 { [140u8, 90, 50] } else { [200, 200, 190] })
+        .flat_map(|i| {
+            if i / w > h / 3 {
+                [140u8, 90, 50]
+            } else {
+                [200, 200, 190]
+            }
+        })
         .collect();
     for (name, rgb) in [("wall", wall), ("table top", table)] {
         let img = RgbImage::new(w, h, rgb).unwrap();
         let toks = source.tokens(&img, &[PLANTED]).unwrap().remove(0);
-        let t = candle_core::Tensor::from_vec(toks.data, (1, toks.grid.0 * toks.grid.1, toks.channels), &candle_core::Device::Cpu).unwrap();
+        let t = candle_core::Tensor::from_vec(
+            toks.data,
+            (1, toks.grid.0 * toks.grid.1, toks.channels),
+            &candle_core::Device::Cpu,
+        )
+        .unwrap();
         let mask = head.predict_masks(&t).unwrap().remove(0);
         let frac = mask.iter().filter(|&&m| m).count() as f64 / mask.len() as f64;
-        assert!(frac < 0.02, "{name}: {:.1}% predicted ground (want < 2%)", 100.0 * frac);
+        assert!(
+            frac < 0.02,
+            "{name}: {:.1}% predicted ground (want < 2%)",
+            100.0 * frac
+        );
     }
 }
 
@@ -162,8 +249,14 @@ fn netpbm_round_trip_and_bad_files() {
     write_netpbm(&p, 4, 3, 3, &data).unwrap();
     assert_eq!(read_netpbm(&p, 3).unwrap(), (4, 3, data));
     std::fs::write(&p, b"P6\n4 3\n255\n\x01\x02").unwrap();
-    assert!(read_netpbm(&p, 3).is_err(), "truncated file must be an error");
-    assert!(read_netpbm(&p, 1).is_err(), "P6 read as P5 must be an error");
+    assert!(
+        read_netpbm(&p, 3).is_err(),
+        "truncated file must be an error"
+    );
+    assert!(
+        read_netpbm(&p, 1).is_err(),
+        "P6 read as P5 must be an error"
+    );
     // A split file whose test scene is also a train scene is rejected.
     std::fs::create_dir_all(tmp.path().join("d")).unwrap();
     std::fs::write(tmp.path().join("d/split.txt"), "train s1 a\ntest s1 b\n").unwrap();
