@@ -38,6 +38,7 @@ pub mod manifest;
 pub mod minilm;
 pub mod probe;
 pub mod runtime;
+pub mod segmenter;
 
 pub use error::{GfmError, Result};
 pub use image::{GrayImage, RgbImage};

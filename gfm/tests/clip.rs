@@ -113,3 +113,64 @@ fn onnx_towers_give_unit_embeddings() {
     }
     assert_ne!(text.encode("a dog").unwrap(), t);
 }
+
+#[test]
+fn segmenter_keeps_instances_above_threshold_and_matches_the_raw_outputs() {
+    use gfm::InputTensor;
+    use gfm::segmenter::{SegmenterConfig, TextSegmenter};
+    let rt = common::runtime();
+    let dir = common::models_dir("clip");
+    let (bpe, _) = peer_tokens();
+    let tok = Arc::new(ClipTokenizer::from_file(&bpe).unwrap());
+    let model = rt.load(&dir.join("tiny_sam.onnx")).unwrap();
+    let seg = TextSegmenter::new(model.clone(), tok.clone(), SegmenterConfig::default()).unwrap();
+    let img = RgbImage::new(
+        20,
+        16,
+        (0..20 * 16 * 3).map(|i| ((i * 13) % 256) as u8).collect(),
+    )
+    .unwrap();
+    let prompt = "stove knob";
+    let found = seg.segment(prompt, &img).unwrap();
+    // the raw run on the same inputs
+    let mut x = ndarray::Array4::<f32>::zeros((1, 3, 16, 20));
+    for (i, p) in img.data.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            x[[0, c, i / 20, i % 20]] = (f32::from(p[c]) / 255.0 - 0.5) / 0.5;
+        }
+    }
+    let ids =
+        ndarray::Array2::from_shape_vec((1, 32), tok.encode_padded(prompt, 32, true).unwrap())
+            .unwrap();
+    let raw = model
+        .run(
+            &[
+                ("image", InputTensor::F32(x.into_dyn())),
+                ("input_ids", InputTensor::I64(ids.into_dyn())),
+            ],
+            &[],
+        )
+        .unwrap();
+    let scores = &raw["scores"];
+    let kept: Vec<usize> = (0..4).filter(|&k| scores[[k]] >= 0.5).collect();
+    assert_eq!(found.len(), kept.len(), "scores {scores:?}");
+    for inst in &found {
+        let k = (0..4).find(|&k| scores[[k]] == inst.score).unwrap();
+        assert!(inst.score >= 0.5);
+        assert_eq!(inst.bbox[2], raw["boxes"][[k, 2]]);
+        for (i, &on) in inst.mask.iter().enumerate() {
+            assert_eq!(on, raw["masks"][[k, i / 20, i % 20]] > 0.0);
+        }
+    }
+    // a threshold above every score: "not in the image"
+    let strict = TextSegmenter::new(
+        model,
+        tok,
+        SegmenterConfig {
+            score_threshold: 1.01,
+            ..SegmenterConfig::default()
+        },
+    )
+    .unwrap();
+    assert!(strict.segment(prompt, &img).unwrap().is_empty());
+}
