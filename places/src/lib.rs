@@ -82,7 +82,7 @@ pub use error::PlacesError;
 pub use io::FORMAT_VERSION;
 pub use layer::{CandidateTile, PlacesGraph, PlacesLayer};
 pub use params::Params;
-pub use plan::{Path, Route};
+pub use plan::{Path, Route, dijkstra_path};
 pub use plane::{Plane, PlaneFit, PlaneFitParams, fit_plane};
 pub use tiles::LocalTile;
 pub use transform::TileFrame;

@@ -1,12 +1,13 @@
 //! Shortest paths over the places graph (Dijkstra, petgraph).
 //!
-//! `petgraph::algo::dijkstra` gives the cost `g(x)` of every settled node; the path is recovered by
-//! walking back from the goal along edges with `g(y) + w(y, x) = g(x)` (to a relative 1e-12), which holds
-//! for the predecessor on a shortest path. The reported length is the sum of the path's edge weights.
+//! [`dijkstra_path`] runs Dijkstra on any petgraph graph through its visitor traits (`IntoEdges +
+//! NodeIndexable`), with dense arrays, a binary heap and early exit at the goal; it records
+//! predecessors (which `petgraph::algo::dijkstra` does not) so the path comes out directly. The tests
+//! check it against `petgraph::algo::bellman_ford`.
 
 use nalgebra::Point3;
 use petgraph::stable_graph::NodeIndex;
-use petgraph::visit::EdgeRef;
+use petgraph::visit::{EdgeRef, IntoEdges, NodeIndexable};
 
 use crate::{PlaceId, PlacesError, PlacesLayer};
 
@@ -82,49 +83,91 @@ impl PlacesLayer {
 
     fn shortest_path_nodes(&self, a: NodeIndex, b: NodeIndex) -> Route {
         let g = &self.graph;
-        let scores = petgraph::algo::dijkstra(g, a, Some(b), |e| *e.weight());
-        let Some(&goal_cost) = scores.get(&b) else {
-            return Route::Unreachable;
-        };
-        let mut nodes = vec![b];
-        let mut x = b;
-        let mut length = 0.0;
-        while x != a {
-            let gx = scores[&x];
-            let mut best: Option<(f64, NodeIndex, f64)> = None;
-            for e in g.edges(x) {
-                let y = if e.source() == x {
-                    e.target()
-                } else {
-                    e.source()
-                };
-                if let Some(&gy) = scores.get(&y)
-                    && gy < gx
-                {
-                    let slack = (gy + e.weight() - gx).abs();
-                    if best.is_none_or(|(s, _, _)| slack < s) {
-                        best = Some((slack, y, *e.weight()));
-                    }
-                }
+        match dijkstra_path(g, a, b, |e| *e.weight()) {
+            None => Route::Unreachable,
+            Some((length, nodes)) => Route::Found(Path {
+                places: nodes.iter().map(|&n| g[n].id).collect(),
+                points: nodes.iter().map(|&n| g[n].centre).collect(),
+                nodes,
+                length,
+            }),
+        }
+    }
+}
+
+/// Heap entry ordered by ascending cost (ties by index, so the search is deterministic).
+#[derive(Clone, Copy, PartialEq)]
+struct Entry(f64, usize);
+
+impl Eq for Entry {}
+impl PartialOrd for Entry {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Entry {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        other
+            .0
+            .total_cmp(&self.0)
+            .then_with(|| other.1.cmp(&self.1))
+    }
+}
+
+/// Dijkstra from `start` to `goal` on any petgraph graph (`IntoEdges + NodeIndexable`), with dense
+/// per-node arrays (no hashing) and early exit at the goal. Returns the cost and the node sequence;
+/// `None` when the goal is not reachable. Costs must be non-negative and finite.
+///
+/// The cost of a node is accumulated along its predecessor chain in path order, so the returned cost
+/// equals the sum of the path's edge costs exactly (same additions, same order).
+pub fn dijkstra_path<G, F>(
+    graph: G,
+    start: G::NodeId,
+    goal: G::NodeId,
+    mut cost: F,
+) -> Option<(f64, Vec<G::NodeId>)>
+where
+    G: IntoEdges + NodeIndexable,
+    F: FnMut(G::EdgeRef) -> f64,
+{
+    let n = graph.node_bound();
+    let (s, t) = (graph.to_index(start), graph.to_index(goal));
+    let mut dist = vec![f64::INFINITY; n];
+    let mut prev = vec![usize::MAX; n];
+    let mut done = vec![false; n];
+    let mut heap = std::collections::BinaryHeap::new();
+    dist[s] = 0.0;
+    heap.push(Entry(0.0, s));
+    while let Some(Entry(d, u)) = heap.pop() {
+        if done[u] {
+            continue;
+        }
+        done[u] = true;
+        if u == t {
+            break;
+        }
+        for e in graph.edges(graph.from_index(u)) {
+            let v = graph.to_index(e.target());
+            if done[v] {
+                continue;
             }
-            match best {
-                Some((slack, y, w)) if slack <= 1e-12 * gx.max(1.0) + 1e-12 => {
-                    length += w;
-                    nodes.push(y);
-                    x = y;
-                }
-                // Cannot happen for a correct Dijkstra result (positive weights); treat as no path
-                // rather than loop or panic.
-                _ => return Route::Unreachable,
+            let nd = d + cost(e);
+            if nd < dist[v] {
+                dist[v] = nd;
+                prev[v] = u;
+                heap.push(Entry(nd, v));
             }
         }
-        nodes.reverse();
-        debug_assert!((length - goal_cost).abs() <= 1e-9 * goal_cost.max(1.0));
-        Route::Found(Path {
-            places: nodes.iter().map(|&n| g[n].id).collect(),
-            points: nodes.iter().map(|&n| g[n].centre).collect(),
-            nodes,
-            length,
-        })
     }
+    if !done[t] {
+        return None;
+    }
+    let mut path = vec![goal];
+    let mut x = t;
+    while x != s {
+        x = prev[x];
+        path.push(graph.from_index(x));
+    }
+    path.reverse();
+    Some((dist[t], path))
 }

@@ -5,7 +5,7 @@
 //! height `h = (x - o) . n`. It falls in tile `(i, j) = (floor(a / n_s), floor(b / n_s))` and quadrant
 //! `(floor(2a / n_s) - 2i, floor(2b / n_s) - 2j)`, where `n_s = n / s` is the tile side in submap units
 //! and `s = |det J|^(1/3)` the local scale of `world_from_submap` at the ground (1 for SE(3)). Points of
-//! one column are split into levels `k = round(h / level_spacing)`. A tile's height is the mean `h` of
+//! one column are split into levels `k = floor(h / level_spacing + 1/2)`. A tile's height is the mean `h` of
 //! its points, so tiles are not flattened onto the plane (ramps, stairs, other storeys).
 //!
 //! A tile survives when every quadrant holds at least `min_quadrant_points` points and no non-ground
@@ -238,7 +238,7 @@ pub(crate) fn tile_submap(
         }
         let (qa, qb) = (ifloor(a * inv_half), ifloor(b * inv_half));
         let (i, j) = (qa >> 1, qb >> 1);
-        let level = (h * level_inv).round() as i32;
+        let level = ifloor(h * level_inv + 0.5);
         let head = cols.head_mut(i, j);
         let mut idx = *head;
         while idx != NONE && accs[idx as usize].level != level {
@@ -277,11 +277,19 @@ pub(crate) fn tile_submap(
     for acc in &mut accs {
         acc.mean = acc.h_sum / acc.count as f64;
     }
-    // Overhang by non-ground points.
+    // Overhang by non-ground points. Points outside the height band that any tile could be blocked
+    // from are rejected on their height alone (one dot product), before the column lookup.
+    let lo = accs.iter().map(|a| a.mean).fold(f64::INFINITY, f64::min) + dmin;
+    let hi = accs
+        .iter()
+        .map(|a| a.mean)
+        .fold(f64::NEG_INFINITY, f64::max)
+        + dmax;
     for (index, p) in obs.other.iter().enumerate() {
         let d = p - o;
+        let h = d.dot(&n);
         let (a, b) = (d.dot(&u), d.dot(&v));
-        if !(a.abs() <= ext && b.abs() <= ext) {
+        if !(h > lo && h <= hi && a.abs() <= ext && b.abs() <= ext) {
             if !p.coords.iter().all(|c| c.is_finite()) {
                 return Err(PlacesError::NonFinitePoint {
                     what: "other",
@@ -292,16 +300,6 @@ pub(crate) fn tile_submap(
         }
         let (i, j) = (ifloor(a * inv_half) >> 1, ifloor(b * inv_half) >> 1);
         let mut idx = cols.head(i, j);
-        if idx == NONE {
-            continue;
-        }
-        let h = d.dot(&n);
-        if h.is_nan() {
-            return Err(PlacesError::NonFinitePoint {
-                what: "other",
-                index,
-            });
-        }
         while idx != NONE {
             let acc = &mut accs[idx as usize];
             let dh = h - acc.mean;
