@@ -1,0 +1,216 @@
+//! One configuration for the whole pipeline, in TOML, with every parameter and its documented default.
+//! `foundit config --print-default` prints it; a map folder keeps the configuration it was built with.
+
+use serde::{Deserialize, Serialize};
+
+/// Keyframe selection (DESIGN.md "Geometric mapping"; VGGT-SLAM `solver.py` defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KeyframeConfig {
+    /// A frame becomes a keyframe when the mean tracked displacement from the last keyframe exceeds
+    /// this many pixels (VGGT-SLAM: 50 px at 518 px width).
+    pub min_disparity_px: f64,
+    /// Corners tracked (Shi-Tomasi, VGGT-SLAM: 1000).
+    pub max_corners: usize,
+    /// Re-seed corners when fewer than this many survive tracking (VGGT-SLAM: 10).
+    pub min_tracks: usize,
+    /// Process every n-th input frame only (1 = all). The simulator renders 30 frames/s; 2 halves the
+    /// rendering cost with no effect on keyframes at walking speed.
+    pub frame_stride: usize,
+}
+
+impl Default for KeyframeConfig {
+    fn default() -> Self {
+        Self {
+            min_disparity_px: 50.0,
+            max_corners: 1000,
+            min_tracks: 10,
+            frame_stride: 2,
+        }
+    }
+}
+
+/// Submaps and the geometric foundation model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SubmapConfig {
+    /// New keyframes per submap (paper: 16).
+    pub keyframes: usize,
+    /// Confidence percentile below which points are dropped (VGGT-SLAM: 25).
+    pub confidence_percentile: f64,
+    /// Pixel stride when turning depth into points for places and alignment (1 = every pixel).
+    /// 4 keeps ~9,500 points per 518x294 frame, far more than tiles of 0.5 m need.
+    pub point_stride: usize,
+}
+
+impl Default for SubmapConfig {
+    fn default() -> Self {
+        Self {
+            keyframes: 16,
+            confidence_percentile: 25.0,
+            point_stride: 4,
+        }
+    }
+}
+
+/// The SL(4) pose graph.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GraphConfig {
+    /// Sigma of every coordinate of a between factor (VGGT-SLAM: 0.05).
+    pub between_sigma: f64,
+    /// Sigma of the prior on the first submap (VGGT-SLAM: 1e-6).
+    pub prior_sigma: f64,
+    /// Huber threshold (whitened units) on loop-closure factors.
+    pub loop_huber: f64,
+    /// Levenberg-Marquardt iterations per optimization.
+    pub max_iterations: usize,
+    /// Loop candidates need an image-embedding cosine at least this high.
+    pub loop_min_similarity: f32,
+    /// ... and a camera-centre distance (in the current estimate) below this, in metres: retrieval
+    /// by descriptor, then geometric verification by the alignment's inlier ratio.
+    pub loop_max_distance_m: f64,
+    /// Minimum inlier ratio of the 3D-3D alignment for a loop to be accepted.
+    pub loop_min_inlier_ratio: f64,
+    /// Most loop closures added per submap.
+    pub loops_per_submap: usize,
+    /// How consecutive submaps are aligned on their shared overlap frame.
+    pub alignment: AlignmentMethod,
+}
+
+/// Between-submap alignment on the shared overlap frame (VGGT-SLAM).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlignmentMethod {
+    /// VGGT-SLAM 2.0: each submap's projective camera map of the overlap frame is known; only the
+    /// depth scale between the two GFM runs is estimated (median ratio over pixels confident in
+    /// both, with fall-backs): `H = P_prev diag(s, s, s, 1) P_curr^-1`.
+    ScaleOnly,
+    /// VGGT-SLAM 1.0: a full 15-DoF homography from the overlap frame's 3D-3D matches (5-point
+    /// DLT, RANSAC and a refit). Its projective row is weakly observed from one frustum, so it
+    /// drifts faster; kept for comparison.
+    Homography,
+}
+
+impl Default for GraphConfig {
+    fn default() -> Self {
+        Self {
+            between_sigma: 0.05,
+            prior_sigma: 1e-6,
+            loop_huber: 1.345,
+            max_iterations: 30,
+            loop_min_similarity: 0.9,
+            loop_max_distance_m: 2.0,
+            loop_min_inlier_ratio: 0.5,
+            loops_per_submap: 2,
+            alignment: AlignmentMethod::ScaleOnly,
+        }
+    }
+}
+
+/// Mapping settings that are not the graph's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MappingConfig {
+    /// Camera height above the ground (m): fixes the metric scale and the gravity direction of the
+    /// first submap from its ground-plane fit (the simulator's robot: 0.9 m).
+    pub camera_height_m: f64,
+}
+
+impl Default for MappingConfig {
+    fn default() -> Self {
+        Self {
+            camera_height_m: 0.9,
+        }
+    }
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Keyframe selection.
+    pub keyframes: KeyframeConfig,
+    /// Submaps and GFM output filtering.
+    pub submap: SubmapConfig,
+    /// Mapping anchor.
+    pub mapping: MappingConfig,
+    /// The SL(4) pose graph.
+    pub graph: GraphConfig,
+    /// Places layer (crate `places`, its documented defaults).
+    pub places: places::Params,
+    /// Region queries (crate `regions`).
+    pub regions: regions::Params,
+    /// Object queries (crate `memory`).
+    pub memory: memory::QueryConfig,
+}
+
+/// Errors reading a configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The TOML is malformed or names an unknown key.
+    #[error("{path}: {source}")]
+    Toml {
+        /// File.
+        path: String,
+        /// Cause.
+        #[source]
+        source: toml::de::Error,
+    },
+}
+
+impl Config {
+    /// The default configuration as TOML (what `foundit config --print-default` prints).
+    pub fn default_toml() -> String {
+        toml::to_string_pretty(&Config::default()).unwrap_or_default()
+    }
+
+    /// Parses TOML; keys not given keep their defaults, unknown keys are an error.
+    pub fn from_toml(text: &str, path: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|source| ConfigError::Toml {
+            path: path.to_string(),
+            source,
+        })
+    }
+
+    /// Reads a TOML file.
+    pub fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_round_trips_through_toml() {
+        let text = Config::default_toml();
+        assert!(text.contains("min_disparity_px"));
+        let back = Config::from_toml(&text, "default").expect("parse");
+        assert_eq!(back, Config::default());
+    }
+
+    #[test]
+    fn partial_and_unknown_keys() {
+        let c = Config::from_toml("[submap]\nkeyframes = 8\n", "t").expect("parse");
+        assert_eq!(c.submap.keyframes, 8);
+        assert_eq!(c.graph, GraphConfig::default());
+        let err =
+            Config::from_toml("[submap]\nkeyframez = 8\n", "t.toml").expect_err("unknown key");
+        assert!(err.to_string().contains("t.toml"));
+    }
+}

@@ -1,0 +1,469 @@
+//! The main job: map the built-in simulated apartment with oracle models, run a default set of
+//! object, region and path queries, and measure everything against the simulator's ground truth.
+//!
+//! Evaluation frame: the map is metric and gravity-aligned by construction but its yaw and origin are
+//! arbitrary (and its scale is only as good as the ground-plane fit), so every estimate is first
+//! mapped into the ground-truth world by the Umeyama similarity that best aligns the estimated
+//! keyframe camera centres to the true ones (the usual ATE alignment). The metrics then follow the
+//! protocols of DESIGN.md: Clio (objects), HOV-SG (rooms), SG3D (tasks).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use memory::metrics::{ClioMetrics, ScoredBox, Tasks, clio_metrics};
+use nalgebra::Point3;
+use places::Route;
+use serde::Serialize;
+use sim::{
+    EncoderOracle, EncoderOracleParams, GfmOracle, GfmParams, Intrinsics, LabelEmbedder,
+    SegmenterOracle, SegmenterParams, TrajectoryParams, World, WorldParams,
+};
+
+use crate::config::Config;
+use crate::geometry::{Similarity, rmse, umeyama};
+use crate::pipeline::{Anchoring, Mapper, PipelineError, Result, SubmapTiming};
+use crate::sim_source::{PoseBook, SimRun, SimSegmenter, SimTextEncoder};
+
+/// Options of the demo.
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    /// World and oracle seed.
+    pub seed: u64,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Pipeline configuration.
+    pub config: Config,
+}
+
+/// Object metrics (Clio protocol) plus per-query outcomes.
+#[derive(Debug, Clone, Serialize)]
+pub struct ObjectReport {
+    /// Strict recall (osR).
+    pub strict_recall: f64,
+    /// Weak recall.
+    pub weak_recall: f64,
+    /// Mean IoU over ground-truth boxes.
+    pub iou: f64,
+    /// Clio's full metrics.
+    pub clio: ClioMetrics,
+    /// Per query: instances found (0 = "not present") and ground-truth count.
+    pub queries: BTreeMap<String, (usize, usize)>,
+    /// Queries for classes that are not in the world, and whether each answered "not present".
+    pub absent_queries: BTreeMap<String, bool>,
+}
+
+/// Room metrics (HOV-SG protocol) of the closed-set partition, and open-vocabulary region queries.
+#[derive(Debug, Clone, Serialize)]
+pub struct RoomReport {
+    /// Mean best share of predicted rooms.
+    pub precision: f64,
+    /// Mean best share of ground-truth rooms.
+    pub recall: f64,
+    /// Predicted rooms.
+    pub predicted_rooms: usize,
+    /// Ground-truth rooms.
+    pub gt_rooms: usize,
+    /// Per region query: the ground-truth rooms (names) that the returned regions mostly cover.
+    pub region_queries: BTreeMap<String, Vec<String>>,
+}
+
+/// Path metrics.
+#[derive(Debug, Clone, Serialize)]
+pub struct PathReport {
+    /// Paths planned between room centres.
+    pub planned: usize,
+    /// Fraction found and entirely on traversable ground.
+    pub valid_fraction: f64,
+    /// Mean ratio of planned length to the ground-truth shortest floor path.
+    pub mean_length_ratio: f64,
+}
+
+/// Everything `metrics.json` holds.
+#[derive(Debug, Clone, Serialize)]
+pub struct Metrics {
+    /// Seed.
+    pub seed: u64,
+    /// Objects.
+    pub objects: ObjectReport,
+    /// Rooms.
+    pub rooms: RoomReport,
+    /// Paths.
+    pub paths: PathReport,
+    /// Trajectory.
+    pub trajectory: TrajectoryReport,
+    /// Mean per-submap timing (ms) per component.
+    pub timing_ms_per_submap: SubmapTiming,
+    /// Sizes of the map.
+    pub map: MapReport,
+    /// Wall time of the whole demo (s).
+    pub wall_s: f64,
+}
+
+/// Trajectory error.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrajectoryReport {
+    /// RMSE of keyframe camera centres after similarity alignment (m).
+    pub ate_rmse_m: f64,
+    /// Scale of the alignment (1 = the metric anchor was exact).
+    pub alignment_scale: f64,
+    /// Keyframes evaluated.
+    pub keyframes: usize,
+}
+
+/// Sizes.
+#[derive(Debug, Clone, Serialize)]
+pub struct MapReport {
+    /// Frames rendered.
+    pub frames: usize,
+    /// Keyframes.
+    pub keyframes: usize,
+    /// Submaps.
+    pub submaps: usize,
+    /// Places.
+    pub places: usize,
+    /// Place edges.
+    pub place_edges: usize,
+}
+
+/// Candidate queries for objects that a world may not contain; those absent from the world's classes
+/// check that the memory answers "not present".
+pub const ABSENT_CANDIDATES: &[&str] = &[
+    "piano",
+    "fire extinguisher",
+    "surfboard",
+    "bathtub",
+    "guitar",
+];
+
+fn mean_timing(t: &[SubmapTiming]) -> SubmapTiming {
+    let n = t.len().max(1) as f64;
+    SubmapTiming {
+        gfm: t.iter().map(|x| x.gfm).sum::<f64>() / n,
+        geometric_mapping: t.iter().map(|x| x.geometric_mapping).sum::<f64>() / n,
+        object_memory: t.iter().map(|x| x.object_memory).sum::<f64>() / n,
+        places_regions: t.iter().map(|x| x.places_regions).sum::<f64>() / n,
+    }
+}
+
+fn to_memory_box(b: &sim::OrientedBox) -> memory::OrientedBox {
+    memory::OrientedBox {
+        center: b.center,
+        rotation: *b.rotation.to_rotation_matrix().matrix(),
+        extents: b.extents,
+    }
+}
+
+fn align_box(a: &Similarity, b: &memory::OrientedBox) -> memory::OrientedBox {
+    memory::OrientedBox {
+        center: a.apply(&b.center),
+        rotation: a.rotation * b.rotation,
+        extents: b.extents * a.scale,
+    }
+}
+
+/// Runs the demo with the given label embedder; writes `metrics.json` and the exports to `out`.
+pub fn run_demo<E: LabelEmbedder + Copy>(
+    opts: &DemoOptions,
+    labels: E,
+    mut log: impl FnMut(&str),
+) -> Result<Metrics> {
+    let start = Instant::now();
+    let io = |path: &Path| {
+        let path = path.display().to_string();
+        move |source| PipelineError::Io { path, source }
+    };
+    std::fs::create_dir_all(&opts.out).map_err(io(&opts.out))?;
+    let world = World::generate(&WorldParams {
+        seed: opts.seed,
+        ..WorldParams::default()
+    })?;
+    let traj_params = TrajectoryParams::default();
+    let poses = world.trajectory(&traj_params)?;
+    let intrinsics = Intrinsics::default();
+    let mut config = opts.config.clone();
+    config.mapping.camera_height_m = traj_params.camera_height;
+    log(&format!(
+        "world: {} rooms, {} objects; trajectory: {} frames",
+        world.rooms().len(),
+        world.objects().len(),
+        poses.len()
+    ));
+    let gfm = GfmOracle::new(GfmParams {
+        seed: opts.seed,
+        ..GfmParams::default()
+    })?;
+    let encoder = EncoderOracle::new(
+        labels,
+        EncoderOracleParams {
+            seed: opts.seed,
+            ..EncoderOracleParams::default()
+        },
+    );
+    let map_dir = opts.out.join("map");
+    if map_dir.exists() {
+        std::fs::remove_dir_all(&map_dir).map_err(io(&map_dir))?;
+    }
+    let mut mapper = Mapper::create(
+        config.clone(),
+        Anchoring::Projective,
+        &map_dir,
+        labels.dim(),
+    )?;
+    let pose_book = PoseBook::default();
+    let run = SimRun {
+        world: &world,
+        intrinsics,
+        poses: &poses,
+        gfm: &gfm,
+        encoder: &encoder,
+        pose_book: pose_book.clone(),
+    };
+    let mut last = 0usize;
+    let stats = run.run(&mut mapper, &config, |i, n| {
+        if i * 10 / n.max(1) != last * 10 / n.max(1) || i == n {
+            log(&format!("mapping: frame {i}/{n}"));
+        }
+        last = i;
+    })?;
+    log(&format!(
+        "mapped {} keyframes in {} submaps, {} places",
+        stats.keyframes,
+        stats.submaps,
+        mapper.places().len()
+    ));
+
+    // Alignment of the map to the ground truth (ATE).
+    let (mut est, mut gt) = (Vec::new(), Vec::new());
+    for k in mapper.keyframes() {
+        if let (Some(c), Some(p)) = (mapper.camera_centre(k), k.gt_pose) {
+            est.push(c);
+            gt.push(Point3::new(p[0], p[1], p[2]));
+        }
+    }
+    let align = umeyama(&est, &gt, true)
+        .ok_or_else(|| PipelineError::Input("too few keyframes to align the map".into()))?;
+    let moved: Vec<Point3<f64>> = est.iter().map(|p| align.apply(p)).collect();
+    let trajectory = TrajectoryReport {
+        ate_rmse_m: rmse(&moved, &gt),
+        alignment_scale: align.scale,
+        keyframes: est.len(),
+    };
+
+    // Objects.
+    let text = SimTextEncoder(&encoder);
+    let segmenter = SimSegmenter {
+        world: &world,
+        intrinsics,
+        oracle: SegmenterOracle::new(labels, SegmenterParams::default()),
+        poses: pose_book,
+    };
+    let gt_tasks = sim::export::clio_tasks(&world);
+    let mut gt: Tasks<memory::OrientedBox> = Vec::new();
+    let mut preds: Tasks<ScoredBox> = Vec::new();
+    let mut queries = BTreeMap::new();
+    for (q, boxes) in &gt_tasks {
+        gt.push((
+            q.clone(),
+            boxes.iter().map(|b| to_memory_box(&(b.into()))).collect(),
+        ));
+        let outcome = mapper.query_objects(q, &text, &segmenter)?;
+        let inst = outcome.result.instances();
+        queries.insert(q.clone(), (inst.len(), boxes.len()));
+        preds.push((
+            q.clone(),
+            inst.iter()
+                .map(|o| ScoredBox {
+                    bbox: align_box(&align, &o.bbox),
+                    score: f64::from(o.score),
+                })
+                .collect(),
+        ));
+    }
+    let clio = clio_metrics(&gt, &preds)?;
+    let mut absent_queries = BTreeMap::new();
+    for q in ABSENT_CANDIDATES
+        .iter()
+        .filter(|q| world.class_id(q).is_none())
+    {
+        let o = mapper.query_objects(q, &text, &segmenter)?;
+        absent_queries.insert(
+            q.to_string(),
+            matches!(o.result, memory::QueryResult::NotPresent),
+        );
+    }
+    log(&format!(
+        "objects: strict recall {:.3}, weak recall {:.3}, IoU {:.3}",
+        clio.strict_recall, clio.weak_recall, clio.avg_iou
+    ));
+    let objects = ObjectReport {
+        strict_recall: clio.strict_recall,
+        weak_recall: clio.weak_recall,
+        iou: clio.avg_iou,
+        clio,
+        queries,
+        absent_queries,
+    };
+
+    // Rooms: closed-set partition against the ground-truth rooms (HOV-SG).
+    let stats_places = mapper.place_stats()?;
+    let mut vocab: Vec<&str> = Vec::new();
+    for r in world.rooms() {
+        if !vocab.contains(&r.kind.label()) {
+            vocab.push(r.kind.label());
+        }
+    }
+    let categories: Vec<Vec<f32>> = vocab.iter().map(|v| labels.embed(v)).collect();
+    let partition = regions::closed_set_partition(
+        mapper.places().graph(),
+        &stats_places,
+        &categories,
+        &regions::closed_set::PartitionParams::default(),
+    )?;
+    let tile = config.places.tile_size;
+    let g = mapper.places().graph();
+    let place_cloud = |nodes: &[usize]| -> Vec<[f64; 3]> {
+        // Each place stands for its tile: fill it on the 0.05 m evaluation grid.
+        let mut pts = Vec::new();
+        let steps = (tile / 0.05).round().max(1.0) as i32;
+        for &n in nodes {
+            let Some(p) = g.node_weight(petgraph::stable_graph::NodeIndex::new(n)) else {
+                continue;
+            };
+            let c = align.apply(&p.centre);
+            for i in 0..steps {
+                for j in 0..steps {
+                    let dx = (f64::from(i) + 0.5) * 0.05 - tile / 2.0;
+                    let dy = (f64::from(j) + 0.5) * 0.05 - tile / 2.0;
+                    pts.push([c.x + dx * align.scale, c.y + dy * align.scale, c.z]);
+                }
+            }
+        }
+        pts
+    };
+    let pred_rooms: Vec<Vec<[f64; 3]>> = partition
+        .rooms
+        .iter()
+        .map(|r| place_cloud(&r.places))
+        .collect();
+    let gt_rooms_pts = sim::export::room_points(&world, 0.05);
+    let gt_rooms: Vec<Vec<[f64; 3]>> = gt_rooms_pts.iter().map(|r| r.points.clone()).collect();
+    let scores = regions::region_precision_recall(&pred_rooms, &gt_rooms)?;
+    // Open-vocabulary region queries: which ground-truth rooms do the regions cover?
+    let mut region_queries = BTreeMap::new();
+    for v in &vocab {
+        let regs = mapper.query_regions(&stats_places, &labels.embed(v))?;
+        let mut hit = Vec::new();
+        for r in &regs {
+            let mut votes: BTreeMap<String, usize> = BTreeMap::new();
+            for n in &r.places {
+                if let Some(p) = g.node_weight(*n) {
+                    let c = align.apply(&p.centre);
+                    if let Some(room) = world.room_at(c.x, c.y).and_then(|id| world.room(id)) {
+                        *votes.entry(room.name.clone()).or_default() += 1;
+                    }
+                }
+            }
+            if let Some((name, _)) = votes.into_iter().max_by_key(|(_, c)| *c) {
+                hit.push(name);
+            }
+        }
+        region_queries.insert(v.to_string(), hit);
+    }
+    log(&format!(
+        "rooms: precision {:.3}, recall {:.3} ({} predicted, {} true)",
+        scores.precision,
+        scores.recall,
+        pred_rooms.len(),
+        gt_rooms.len()
+    ));
+    let rooms = RoomReport {
+        precision: scores.precision,
+        recall: scores.recall,
+        predicted_rooms: pred_rooms.len(),
+        gt_rooms: gt_rooms.len(),
+        region_queries,
+    };
+
+    // Paths between consecutive room centres.
+    let inv = |p: Point3<f64>| -> Point3<f64> {
+        Point3::from(align.rotation.transpose() * ((p.coords - align.translation) / align.scale))
+    };
+    let room_centres: Vec<Point3<f64>> = world
+        .rooms()
+        .iter()
+        .filter_map(|r| {
+            let c = r.footprint.center();
+            // A traversable floor point near the room centre (furniture may stand at the centre).
+            gt_rooms_pts
+                .iter()
+                .find(|g| g.id == r.id.0)?
+                .points
+                .iter()
+                .filter(|p| world.is_traversable(p[0], p[1]))
+                .min_by(|a, b| {
+                    let da = (a[0] - c.x).powi(2) + (a[1] - c.y).powi(2);
+                    let db = (b[0] - c.x).powi(2) + (b[1] - c.y).powi(2);
+                    da.total_cmp(&db)
+                })
+                .map(|p| Point3::new(p[0], p[1], p[2]))
+        })
+        .collect();
+    let (mut planned, mut valid, mut ratios) = (0usize, 0usize, Vec::new());
+    for w in room_centres.windows(2) {
+        planned += 1;
+        if let Route::Found(path) = mapper.plan(&inv(w[0]), &inv(w[1])) {
+            let pts: Vec<Point3<f64>> = path.points.iter().map(|p| align.apply(p)).collect();
+            if pts.iter().all(|p| world.is_traversable(p.x, p.y)) {
+                valid += 1;
+            }
+            if let Some(truth) = world.shortest_floor_path(
+                nalgebra::Point2::new(w[0].x, w[0].y),
+                nalgebra::Point2::new(w[1].x, w[1].y),
+                0.05,
+            ) && truth > 0.0
+            {
+                ratios.push(path.length * align.scale / truth);
+            }
+        }
+    }
+    let paths = PathReport {
+        planned,
+        valid_fraction: if planned == 0 {
+            0.0
+        } else {
+            valid as f64 / planned as f64
+        },
+        mean_length_ratio: if ratios.is_empty() {
+            0.0
+        } else {
+            ratios.iter().sum::<f64>() / ratios.len() as f64
+        },
+    };
+    log(&format!(
+        "paths: {valid}/{planned} valid, mean length ratio {:.3}",
+        paths.mean_length_ratio
+    ));
+
+    let metrics = Metrics {
+        seed: opts.seed,
+        objects,
+        rooms,
+        paths,
+        trajectory,
+        timing_ms_per_submap: mean_timing(mapper.timings()),
+        map: MapReport {
+            frames: stats.frames,
+            keyframes: stats.keyframes,
+            submaps: stats.submaps,
+            places: mapper.places().len(),
+            place_edges: g.edge_count(),
+        },
+        wall_s: start.elapsed().as_secs_f64(),
+    };
+    let path = opts.out.join("metrics.json");
+    let text =
+        serde_json::to_string_pretty(&metrics).map_err(|e| PipelineError::Input(e.to_string()))?;
+    crate::io::write_atomic(&path, text.as_bytes()).map_err(io(&path))?;
+    Ok(metrics)
+}
