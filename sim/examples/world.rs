@@ -1,7 +1,7 @@
 //! Generates the built-in apartment world, renders its trajectory and writes the ground truth.
 //!
 //! ```text
-//! cargo run --release -p sim --example world -- --seed 0 --out out/sim [--every 10] [--pngs 6]
+//! cargo run --release -p sim --example world -- --seed 0 --out out/sim [--every 15] [--pngs 6]
 //! ```
 //!
 //! Writes into `--out`: `world.json` (summary: rooms, doorways, objects with boxes, classes),
@@ -31,7 +31,7 @@ fn parse_args() -> Result<Args, String> {
     let mut a = Args {
         seed: 0,
         out: PathBuf::from("out/sim"),
-        every: 10,
+        every: 15,
         pngs: 6,
     };
     let mut it = std::env::args().skip(1);

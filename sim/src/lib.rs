@@ -45,8 +45,25 @@
 //! the room id under each ground pixel.
 //!
 //! ## Ground truth export ([`export`])
-//! Clio `tasks_<scene>.yaml`, HOV-SG-style room point sets, traversable-area PNG, TUM trajectories,
-//! PNG frames and a top-down map; all written atomically.
+//! Clio `tasks_<scene>.yaml` ([`export::clio_tasks`], [`export::write_clio_tasks`],
+//! [`export::read_clio_tasks`]: one task per class label, boxes with `center`, full `extents` and
+//! `rotation {w, x, y, z}`), HOV-SG-style room point sets ([`export::room_points`], 0.05 m grid),
+//! traversable-area PNG with a georeference sidecar, TUM trajectories (`t tx ty tz qx qy qz qw`),
+//! PNG frames (RGB, 16-bit depth in mm, label colours) and a top-down map; all written atomically
+//! (temporary file + rename).
+//!
+//! ## Oracles ([`oracle`]): stand-ins for the foundation models
+//! - [`LabelEmbedder`] (text -> unit vector); [`HashingEmbedder`] is deterministic feature hashing
+//!   of words and character trigrams, for tests. A real sentence encoder plugs in behind the trait.
+//! - [`EncoderOracle`] (CLIP stand-in): image embedding `normalize(sum_c a_c e(c) + w a_s e(room) +
+//!   noise)` over the pixel areas `a_c` of the visible classes (parts count for their wholes too) and
+//!   the structure pixels `a_s` labelled with the camera's room; text embedding `e(text)`.
+//! - [`SegmenterOracle`] (SAM3 stand-in): prompt -> masks with scores of visible instances whose
+//!   class embedding has cosine >= threshold with the prompt; empty when nothing matches.
+//! - [`GfmOracle`] (VGGT stand-in): per submap, noisy scaled depth with confidence that is low at
+//!   depth edges, camera poses in the submap frame with random-walk drift, a per-submap SL(4)
+//!   distortion `H = expm(A)`, `tr A = 0`, of the point maps, and the ground-truth
+//!   `world_from_submap` (det 1) that undoes it; see [`GfmSubmap`].
 //!
 //! ## Example
 //! ```
@@ -62,6 +79,18 @@
 //! let k = Intrinsics::default().scaled(0.25);
 //! let frame = render(&world, &k, &poses[0].world_from_camera);
 //! assert_eq!(frame.depth.len(), (k.width * k.height) as usize);
+//!
+//! // Ground truth for the places layer: traversability and shortest paths on the floor.
+//! let hall = world.rooms().iter().find(|r| r.name == "hallway").unwrap();
+//! let (y, x0, x1) = (hall.footprint.center().y, hall.footprint.x0 + 1.5, hall.footprint.x1 - 1.5);
+//! let len = world
+//!     .shortest_floor_path(nalgebra::Point2::new(x0, y), nalgebra::Point2::new(x1, y), 0.05)
+//!     .unwrap();
+//! assert!((len - (x1 - x0)).abs() < 0.05);
+//!
+//! // Oracles: "not present" for an absent class, masks for a present one.
+//! let seg = sim::SegmenterOracle::new(sim::HashingEmbedder::default(), Default::default());
+//! assert!(seg.segment(&world, &frame, "giraffe").is_empty());
 //! # Ok::<(), sim::SimError>(())
 //! ```
 
