@@ -135,6 +135,36 @@ impl SpatialHash {
             }
         }
     }
+    /// Every reference in the cells within `radius` (cube) of any of `points`, each cell visited once:
+    /// the touched cells are deduplicated and dilated axis by axis (a cube dilation is separable),
+    /// which is much cheaper than one cube query per point when the points are clustered.
+    fn query_many(&self, points: &[Point3<f64>], radius: f64, mut f: impl FnMut(TileRef)) {
+        let r = (radius / self.cell).ceil().max(0.0) as i64;
+        let mut cells: std::collections::HashSet<
+            [i64; 3],
+            std::hash::BuildHasherDefault<CellHasher>,
+        > = points.iter().map(|p| self.key(p)).collect();
+        for axis in 0..3 {
+            let base: Vec<[i64; 3]> = cells.iter().copied().collect();
+            for c in base {
+                for k in 1..=r {
+                    for sgn in [-1, 1] {
+                        let mut d = c;
+                        d[axis] += sgn * k;
+                        cells.insert(d);
+                    }
+                }
+            }
+        }
+        for c in cells {
+            if let Some(v) = self.map.get(&c) {
+                for &r in v {
+                    f(r);
+                }
+            }
+        }
+    }
+
     fn collect(&self, p: &Point3<f64>, radius: f64) -> Vec<TileRef> {
         let mut out = Vec::new();
         self.query(p, radius, |r| out.push(r));
@@ -459,11 +489,9 @@ impl PlacesLayer {
     ) -> UpdateSummary {
         let ro = self.overlap_radius();
         let mut dirty: BTreeSet<TileRef> = changed.iter().copied().collect();
-        for p in status_touched {
-            self.hash.query(p, ro, |r| {
-                dirty.insert(r);
-            });
-        }
+        self.hash.query_many(status_touched, ro, |r| {
+            dirty.insert(r);
+        });
         let changed_set: BTreeSet<TileRef> = changed.iter().copied().collect();
         let mut edge_dirty: BTreeSet<TileRef> = BTreeSet::new();
         let mut status_checked = 0;
@@ -500,13 +528,11 @@ impl PlacesLayer {
             }
         }
         let rt = self.support_radius() + 0.625 * self.edge_radius();
-        for p in edge_touched {
-            self.hash.query(p, rt, |r| {
-                if self.tile(r).node.is_some() {
-                    edge_dirty.insert(r);
-                }
-            });
-        }
+        self.hash.query_many(edge_touched, rt, |r| {
+            if self.tile(r).node.is_some() {
+                edge_dirty.insert(r);
+            }
+        });
         // Drop every edge of the dirty tiles, then re-form them.
         for &t in &edge_dirty {
             if let Some(n) = self.tile(t).node {
