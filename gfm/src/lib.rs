@@ -35,6 +35,8 @@ pub mod geometric;
 pub mod image;
 pub mod keyframe;
 pub mod manifest;
+#[cfg(feature = "memory")]
+pub mod memory_impls;
 pub mod minilm;
 pub mod probe;
 pub mod runtime;
