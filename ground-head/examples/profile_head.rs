@@ -20,7 +20,9 @@ fn time<T>(label: &str, f: impl Fn() -> T) {
 }
 
 fn main() {
-    parts();
+    if std::env::var_os("PARTS").is_some() {
+        parts();
+    }
     let mut config = HeadConfig::default();
     if let Some(h) = std::env::args().nth(1) {
         config.hidden = h.split(',').map(|v| v.parse().unwrap()).collect();

@@ -1,5 +1,3 @@
-//! Ground head: a convolutional decoder from the tokens of one GFM layer to traversable-ground logits.
-//! (Crate doc placeholder, filled below.)
 #![doc = include_str!("../README.md")]
 
 mod config;

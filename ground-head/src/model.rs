@@ -170,16 +170,29 @@ impl GroundHead {
         let x = x.contiguous()?.reshape((b * hw, c.in_channels))?;
         let x = x.matmul(&p[0])?.broadcast_add(&p[1])?.relu()?;
         let mut x = x.reshape((b, gh, gw, c.hidden[0]))?;
-        for i in 0..c.stages() {
+        let stages = c.stages();
+        for i in 0..stages.saturating_sub(1) {
             x = conv3x3_nhwc(&x, &p[2 + 2 * i], &p[3 + 2 * i])?.relu()?;
             x = upsample2x_nhwc(&x, c.upsample)?;
         }
+        if stages > 0 {
+            x = conv3x3_nhwc(&x, &p[2 * stages], &p[1 + 2 * stages])?.relu()?;
+        }
+        // The 1x1 output layer commutes with the (linear, weights summing to 1) upsampling, so the last
+        // stage upsamples the 1-channel logit map instead of its h_s-channel input: same result, less work.
         let (_, oh, ow, ch) = x.dims4()?;
         let n = p.len();
         let logits = x
             .reshape((b * oh * ow, ch))?
             .matmul(&p[n - 2])?
-            .broadcast_add(&p[n - 1])?;
+            .broadcast_add(&p[n - 1])?
+            .reshape((b, oh, ow, 1))?;
+        let logits = if stages > 0 {
+            upsample2x_nhwc(&logits, c.upsample)?
+        } else {
+            logits
+        };
+        let (_, oh, ow, _) = logits.dims4()?;
         Ok(logits.reshape((b, 1, oh, ow))?)
     }
 
