@@ -162,6 +162,30 @@ fn benches(c: &mut Criterion) {
             )
         })
     });
+    let raw = backproject_mask(
+        &mask,
+        &depth,
+        Some(&conf),
+        1.0,
+        &kk,
+        &pose,
+        &CloudParams {
+            sor_neighbours: 1_000_000,
+            ..params
+        },
+    )
+    .unwrap();
+    c.bench_function("sor_only", |b| {
+        b.iter(|| {
+            black_box(memory::cloud::statistical_outliers(
+                &raw.world, 10, 2.0, 0.023, 0.05,
+            ))
+        })
+    });
+    c.bench_function("clusters_only", |b| {
+        b.iter(|| black_box(memory::cloud::small_clusters(&raw.world, 0.05, 0.1)))
+    });
+    c.bench_function("erode_640x480", |b| b.iter(|| black_box(mask.eroded(2))));
     c.bench_function("box_min_volume", |b| {
         b.iter(|| {
             black_box(OrientedBox::fit(

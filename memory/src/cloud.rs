@@ -70,7 +70,7 @@ pub fn transform_point(m: &Matrix4<f64>, p: &Point3<f64>) -> Option<Point3<f64>>
 
 /// Back-projects the pixels of `mask` (eroded) with valid depth and confidence `>= threshold`,
 /// maps them to the world by `world_from_camera` (projectively), drops non-finite points and
-/// outliers. Pixel `(u, v)` at depth `d` becomes `X = ((u + o - cx) d / fx, (v + o - cy) d / fy, d)`
+/// outliers (statistical, over each sample's image neighbours, then small clusters). Pixel `(u, v)` at depth `d` becomes `X = ((u + o - cx) d / fx, (v + o - cy) d / fy, d)`
 /// with `o` the pixel-centre offset of `intrinsics`.
 pub fn backproject_mask(
     mask: &Mask,
@@ -192,7 +192,7 @@ pub fn backproject_mask(
         let mid = gaps.len() / 2;
         *gaps.select_nth_unstable_by(mid, f64::total_cmp).1
     };
-    let keep = filter_outliers(&world, spacing, params);
+    let keep = filter_organized(&world, &slot, gw, spacing, params);
     let mut cloud = MaskCloud::default();
     for (i, k) in keep.iter().enumerate() {
         if *k {
@@ -220,6 +220,83 @@ pub fn filter_outliers(points: &[Point3<f64>], spacing: f64, params: &CloudParam
         params.sor_keep_factor * spacing,
     );
     let idx: Vec<usize> = (0..points.len()).filter(|&i| keep[i]).collect();
+    let sub: Vec<Point3<f64>> = idx.iter().map(|&i| points[i]).collect();
+    let ck = small_clusters(
+        &sub,
+        params.cluster_voxel_factor * spacing,
+        params.min_cluster_fraction,
+    );
+    for (j, &i) in idx.iter().enumerate() {
+        keep[i] = ck[j];
+    }
+    keep
+}
+
+/// Half-width of the sample-grid window searched for neighbours by the organized filter.
+const ORGANIZED_WINDOW: isize = 2;
+
+/// [`filter_outliers`] for samples on an image grid (`slot[row * gw + col]` = point index or
+/// `u32::MAX`): the `k` nearest neighbours of a sample are searched among the samples of the
+/// surrounding 5 x 5 grid window (its image neighbours), which on depth images is where the 3-D
+/// neighbours of surface points lie; flying pixels have only distant ones. Same thresholds.
+fn filter_organized(
+    points: &[Point3<f64>],
+    slot: &[u32],
+    gw: usize,
+    spacing: f64,
+    params: &CloudParams,
+) -> Vec<bool> {
+    let n = points.len();
+    let k = params.sor_neighbours;
+    if !(spacing > 0.0) || n <= k || k == 0 || gw == 0 {
+        return vec![true; n];
+    }
+    let gh = slot.len() / gw;
+    let mut mean_d = vec![f64::INFINITY; n];
+    let mut best: Vec<f64> = Vec::with_capacity(32);
+    for r in 0..gh {
+        for c in 0..gw {
+            let i = slot[r * gw + c];
+            if i == u32::MAX {
+                continue;
+            }
+            let p = points[i as usize];
+            best.clear();
+            for dr in -ORGANIZED_WINDOW..=ORGANIZED_WINDOW {
+                let rr = r as isize + dr;
+                if rr < 0 || rr >= gh as isize {
+                    continue;
+                }
+                for dc in -ORGANIZED_WINDOW..=ORGANIZED_WINDOW {
+                    let cc = c as isize + dc;
+                    if cc < 0 || cc >= gw as isize || (dr == 0 && dc == 0) {
+                        continue;
+                    }
+                    let j = slot[rr as usize * gw + cc as usize];
+                    if j != u32::MAX {
+                        best.push((points[j as usize] - p).norm_squared());
+                    }
+                }
+            }
+            if best.is_empty() {
+                continue;
+            }
+            let m = k.min(best.len());
+            if m < best.len() {
+                best.select_nth_unstable_by(m - 1, f64::total_cmp);
+            }
+            mean_d[i as usize] = best[..m].iter().map(|d| d.sqrt()).sum::<f64>() / m as f64;
+        }
+    }
+    let finite: Vec<f64> = mean_d.iter().copied().filter(|d| d.is_finite()).collect();
+    if finite.is_empty() {
+        return vec![false; n];
+    }
+    let mu = finite.iter().sum::<f64>() / finite.len() as f64;
+    let var = finite.iter().map(|d| (d - mu) * (d - mu)).sum::<f64>() / finite.len() as f64;
+    let limit = (mu + params.sor_std_ratio * var.sqrt()).max(params.sor_keep_factor * spacing);
+    let mut keep: Vec<bool> = mean_d.iter().map(|&d| d <= limit).collect();
+    let idx: Vec<usize> = (0..n).filter(|&i| keep[i]).collect();
     let sub: Vec<Point3<f64>> = idx.iter().map(|&i| points[i]).collect();
     let ck = small_clusters(
         &sub,
