@@ -1,4 +1,4 @@
-//! memory: keyframe visual memory and cached memory (WIP header, replaced below).
+#![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 // `!(x > 0.0)` is deliberate throughout: it is true for NaN, which must be rejected too.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -21,5 +21,8 @@ pub use obb::{BoxFit, OrientedBox};
 pub use store::{KeyframeId, KeyframeMeta, KeyframeStore, NewKeyframe, NodeId};
 pub mod query;
 pub mod text;
-pub use query::{ObjectInstance, ObjectMemory, QueryConfig, QueryOutcome, QueryResult, QueryStats};
+pub use query::{
+    ObjectInstance, ObjectMemory, Observation, QueryConfig, QueryOutcome, QueryResult, QueryStats,
+    frustum_sees, rank_candidates,
+};
 pub use text::normalize_query;
