@@ -124,12 +124,32 @@ pub fn pyr_down(img: &GrayImage) -> GrayImage {
     }
 }
 
-/// One pyramid level with Scharr gradients (of the previous image only).
+/// Border (pixels) added around every pyramid level (reflect-101) so that LK windows up to 31 px
+/// never leave the stored arrays.
+const BORDER: usize = 32;
+
+/// One pyramid level with Scharr gradients, stored with a reflect-101 border of [`BORDER`] pixels.
 #[derive(Debug, Clone)]
 struct Level {
     img: GrayImage,
+    /// Padded width / height.
+    pw: usize,
+    ph: usize,
+    data: Vec<f32>,
     gx: Vec<f32>,
     gy: Vec<f32>,
+}
+
+fn pad(v: &[f32], w: usize, h: usize) -> Vec<f32> {
+    let (pw, ph) = (w + 2 * BORDER, h + 2 * BORDER);
+    let mut out = vec![0.0f32; pw * ph];
+    for y in 0..ph {
+        let sy = reflect101(y as isize - BORDER as isize, h);
+        for x in 0..pw {
+            out[y * pw + x] = v[sy * w + reflect101(x as isize - BORDER as isize, w)];
+        }
+    }
+    out
 }
 
 fn scharr(img: &GrayImage) -> (Vec<f32>, Vec<f32>) {
@@ -174,7 +194,15 @@ impl Pyramid {
             .into_par_iter()
             .map(|img| {
                 let (gx, gy) = scharr(&img);
-                Level { img, gx, gy }
+                let (w, h) = (img.width, img.height);
+                Level {
+                    pw: w + 2 * BORDER,
+                    ph: h + 2 * BORDER,
+                    data: pad(&img.data, w, h),
+                    gx: pad(&gx, w, h),
+                    gy: pad(&gy, w, h),
+                    img,
+                }
             })
             .collect();
         Self { levels }
@@ -321,9 +349,10 @@ pub fn track(
                         }
                         continue;
                     }
-                    window_samples(&lp.img.data, w, h, ix, iy, win, iwin);
-                    window_samples(&lp.gx, w, h, ix, iy, win, gxw);
-                    window_samples(&lp.gy, w, h, ix, iy, win, gyw);
+                    let b = BORDER as f32;
+                    window_samples(&lp.data, lp.pw, lp.ph, ix + b, iy + b, win, iwin);
+                    window_samples(&lp.gx, lp.pw, lp.ph, ix + b, iy + b, win, gxw);
+                    window_samples(&lp.gy, lp.pw, lp.ph, ix + b, iy + b, win, gyw);
                     let (mut a11, mut a12, mut a22) = (0.0f32, 0.0f32, 0.0f32);
                     for k in 0..win * win {
                         a11 += gxw[k] * gxw[k];
@@ -358,7 +387,15 @@ pub fn track(
                             }
                             break;
                         }
-                        window_samples(&ln.img.data, w, h, jx, jy, win, jwin);
+                        window_samples(
+                            &ln.data,
+                            ln.pw,
+                            ln.ph,
+                            jx + BORDER as f32,
+                            jy + BORDER as f32,
+                            win,
+                            jwin,
+                        );
                         let (mut b1, mut b2) = (0.0f32, 0.0f32);
                         for k in 0..win * win {
                             let d = jwin[k] - iwin[k];

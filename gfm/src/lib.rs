@@ -13,6 +13,15 @@
 //! * [`geometric`]: VGGT preprocessing (width 518, height a multiple of 14), 9-D pose decoding
 //!   `f_y = (H/2)/tan(fov_h/2)`, `f_x = (W/2)/tan(fov_w/2)`, camera_from_world extrinsics, tokens
 //!   `[S, P, C]` of any layers, results mapped back to the original image size.
+//! * [`clip`]: CLIP BPE tokenizer, PIL-exact bicubic preprocessing, ONNX image/text towers
+//!   (L2-normalized embeddings).
+//! * [`minilm`]: MiniLM-L6 sentence encoder in candle, `e = sum_i m_i h_i / sum_i m_i`, `e / |e|`
+//!   ([`minilm::MiniLm::embed`]), the sim's label embedder.
+//! * [`segmenter`]: text-prompted instance segmenter (SAM3-style), score threshold 0.5.
+//! * [`keyframe`]: Shi-Tomasi + pyramidal Lucas-Kanade (window 21, 3 levels), keyframe when the mean
+//!   displacement exceeds 50 px, re-seed under 10 tracks, submaps of 16 keyframes + 1 overlap frame.
+//! * feature `memory`: the `memory` crate's `ImageEncoder`, `TextEncoder`, `Segmenter` for the
+//!   adapters; features `cuda` / `tensorrt`: ONNX Runtime's GPU execution providers.
 //!
 //! ```no_run
 //! use gfm::{Runtime, RuntimeConfig};
