@@ -275,6 +275,33 @@ fn window_samples(data: &[f32], w: usize, h: usize, x: f32, y: f32, win: usize, 
     }
 }
 
+/// `b = sum_k (J_k - I_k) [gx_k, gy_k]` with 8 independent accumulators (vectorizable).
+#[inline]
+fn mismatch(j: &[f32], i: &[f32], gx: &[f32], gy: &[f32]) -> (f32, f32) {
+    const L: usize = 8;
+    let mut a1 = [0.0f32; L];
+    let mut a2 = [0.0f32; L];
+    let n = j.len() / L * L;
+    for ((jc, ic), (xc, yc)) in j[..n]
+        .chunks_exact(L)
+        .zip(i[..n].chunks_exact(L))
+        .zip(gx[..n].chunks_exact(L).zip(gy[..n].chunks_exact(L)))
+    {
+        for l in 0..L {
+            let d = jc[l] - ic[l];
+            a1[l] += d * xc[l];
+            a2[l] += d * yc[l];
+        }
+    }
+    let (mut b1, mut b2) = (a1.iter().sum::<f32>(), a2.iter().sum::<f32>());
+    for k in n..j.len() {
+        let d = j[k] - i[k];
+        b1 += d * gx[k];
+        b2 += d * gy[k];
+    }
+    (b1, b2)
+}
+
 /// Tracks `points` (integer-centre pixel coordinates) from `prev` to `next` with pyramidal LK.
 /// `guesses` optionally gives initial positions in `next` (same length as `points`).
 pub fn track(
@@ -396,12 +423,7 @@ pub fn track(
                             win,
                             jwin,
                         );
-                        let (mut b1, mut b2) = (0.0f32, 0.0f32);
-                        for k in 0..win * win {
-                            let d = jwin[k] - iwin[k];
-                            b1 += d * gxw[k];
-                            b2 += d * gyw[k];
-                        }
+                        let (b1, b2) = mismatch(jwin, iwin, gxw, gyw);
                         let dx = (a12 * b2 - a22 * b1) * inv;
                         let dy = (a12 * b1 - a11 * b2) * inv;
                         qx += dx;
