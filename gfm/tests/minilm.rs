@@ -25,6 +25,9 @@ fn documented_similarities() {
     assert!((eat - 0.755).abs() < 0.005, "eating pair {eat}");
     let kitchen = c("stove", "kitchen");
     let bathtub = c("stove", "bathtub");
+    eprintln!(
+        "MiniLM cosines: eating pair {eat:.4}, stove/kitchen {kitchen:.4}, stove/bathtub {bathtub:.4}"
+    );
     assert!((kitchen - 0.585).abs() < 0.005, "stove/kitchen {kitchen}");
     assert!((bathtub - 0.245).abs() < 0.005, "stove/bathtub {bathtub}");
     let e = m.embed("stove").unwrap();
@@ -62,6 +65,7 @@ fn agrees_with_numpy_reference() {
             .map(|v| v.as_f64().unwrap() as f32)
             .collect();
         let cos = cosine(&m.embed(t).unwrap(), &reference);
+        eprintln!("MiniLM vs numpy reference {t:?}: cosine {cos:.6}");
         assert!(cos >= 0.999, "{t:?}: cosine {cos}");
     }
 }
