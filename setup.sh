@@ -36,9 +36,9 @@ if [ ! -x .venv/bin/python ]; then
   say "python3 -m venv .venv"
   python3 -m venv .venv
 fi
-REQ_HASH=$(sha256sum python/requirements.txt | cut -d' ' -f1)
+REQ_HASH=$(cat python/requirements.txt python/requirements-nodeps.txt | sha256sum | cut -d' ' -f1)
 if [ "$(cat .venv/.requirements.sha256 2>/dev/null)" != "$REQ_HASH" ]; then
-  say "pip install -r python/requirements.txt"
+  say "pip install -r python/requirements.txt (+ requirements-nodeps.txt without dependencies)"
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -r python/requirements.txt
   .venv/bin/python -m pip install -q --no-deps -r python/requirements-nodeps.txt

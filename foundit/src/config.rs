@@ -38,6 +38,11 @@ pub struct SubmapConfig {
     pub keyframes: usize,
     /// Confidence percentile below which points are dropped (VGGT-SLAM: 25).
     pub confidence_percentile: f64,
+    /// Confidence percentile for back-projecting object masks (per submap). Lower than the map's
+    /// [`SubmapConfig::confidence_percentile`]: a GFM's confidence falls with distance, so the map's
+    /// 25th percentile removes whole far objects, while the memory's own outlier filters (mask
+    /// erosion, statistical and small-cluster removal) clean what a low threshold lets through.
+    pub object_confidence_percentile: f64,
     /// Pixel stride when turning depth into points for places and alignment (1 = every pixel).
     /// 4 keeps ~9,500 points per 518x294 frame, far more than tiles of 0.5 m need.
     pub point_stride: usize,
@@ -48,6 +53,7 @@ impl Default for SubmapConfig {
         Self {
             keyframes: 16,
             confidence_percentile: 25.0,
+            object_confidence_percentile: 5.0,
             point_stride: 4,
         }
     }
@@ -126,7 +132,7 @@ impl Default for MappingConfig {
 }
 
 /// The whole configuration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     /// Keyframe selection.
@@ -143,6 +149,28 @@ pub struct Config {
     pub regions: regions::Params,
     /// Object queries (crate `memory`).
     pub memory: memory::QueryConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            keyframes: KeyframeConfig::default(),
+            submap: SubmapConfig::default(),
+            mapping: MappingConfig::default(),
+            graph: GraphConfig::default(),
+            places: places::Params::default(),
+            regions: regions::Params::default(),
+            // The memory's own defaults, with a longer candidate walk: keyframes are taken every
+            // ~50 px of flow, so a small object is often out of the top two or three candidates
+            // (which see it too small or too far to segment); four empty candidates in a row and a
+            // similarity cutoff at 0.8 of the best keep queries fast and find those objects.
+            memory: memory::QueryConfig {
+                max_consecutive_empty: 4,
+                min_score_ratio: 0.8,
+                ..memory::QueryConfig::default()
+            },
+        }
+    }
 }
 
 /// Errors reading a configuration.

@@ -47,10 +47,21 @@ pub struct ObjectReport {
     pub iou: f64,
     /// Clio's full metrics.
     pub clio: ClioMetrics,
-    /// Per query: instances found (0 = "not present") and ground-truth count.
-    pub queries: BTreeMap<String, (usize, usize)>,
+    /// Per query: instances found (0 = "not present"), ground-truth count, and the query's counters.
+    pub queries: BTreeMap<String, QueryReport>,
     /// Queries for classes that are not in the world, and whether each answered "not present".
     pub absent_queries: BTreeMap<String, bool>,
+}
+
+/// One object query of the demo.
+#[derive(Debug, Clone, Serialize)]
+pub struct QueryReport {
+    /// Instances found (0 = "not present").
+    pub found: usize,
+    /// Ground-truth instances of the class.
+    pub truth: usize,
+    /// The memory's counters (candidates, segmenter calls, detections, ...).
+    pub stats: memory::QueryStats,
 }
 
 /// Room metrics (HOV-SG protocol) of the closed-set partition, and open-vocabulary region queries.
@@ -136,6 +147,18 @@ pub const ABSENT_CANDIDATES: &[&str] = &[
     "guitar",
 ];
 
+/// The encoder oracle of the demo: embedding noise of norm 0.02 and room weight 0.3 per structure
+/// pixel (the simulator's defaults are 0.05 and 1.0). A CLIP-like encoder responds to salient objects
+/// more than their pixel share suggests; with the defaults a mug covering 0.5 % of the image is
+/// below the noise, and the room term drowns it.
+pub fn demo_encoder_params(seed: u64) -> EncoderOracleParams {
+    EncoderOracleParams {
+        noise: 0.02,
+        room_weight: 0.3,
+        seed,
+    }
+}
+
 fn mean_timing(t: &[SubmapTiming]) -> SubmapTiming {
     let n = t.len().max(1) as f64;
     SubmapTiming {
@@ -193,13 +216,7 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         seed: opts.seed,
         ..GfmParams::default()
     })?;
-    let encoder = EncoderOracle::new(
-        labels,
-        EncoderOracleParams {
-            seed: opts.seed,
-            ..EncoderOracleParams::default()
-        },
-    );
+    let encoder = EncoderOracle::new(labels, demo_encoder_params(opts.seed));
     let map_dir = opts.out.join("map");
     if map_dir.exists() {
         std::fs::remove_dir_all(&map_dir).map_err(io(&map_dir))?;
@@ -269,7 +286,14 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         ));
         let outcome = mapper.query_objects(q, &text, &segmenter)?;
         let inst = outcome.result.instances();
-        queries.insert(q.clone(), (inst.len(), boxes.len()));
+        queries.insert(
+            q.clone(),
+            QueryReport {
+                found: inst.len(),
+                truth: boxes.len(),
+                stats: outcome.stats,
+            },
+        );
         preds.push((
             q.clone(),
             inst.iter()

@@ -184,15 +184,17 @@ fn key(submap: usize) -> Key<SL4> {
     Key::new(submap as u64)
 }
 
-/// The `p`-th percentile (0..100) of the finite values, by nearest rank.
+/// The `p`-th percentile (0..100) of the finite values, by nearest rank (linear-time selection:
+/// a submap has 17 x 152k confidences).
 pub fn percentile(values: impl Iterator<Item = f32>, p: f64) -> Option<f32> {
     let mut v: Vec<f32> = values.filter(|x| x.is_finite()).collect();
     if v.is_empty() {
         return None;
     }
-    v.sort_by(f32::total_cmp);
-    let k = ((p / 100.0) * (v.len() - 1) as f64).round() as usize;
-    v.get(k.min(v.len() - 1)).copied()
+    let last = v.len() - 1;
+    let k = (((p.clamp(0.0, 100.0) / 100.0) * last as f64).round() as usize).min(last);
+    let (_, x, _) = v.select_nth_unstable_by(k, f32::total_cmp);
+    Some(*x)
 }
 
 impl Mapper {
@@ -291,6 +293,14 @@ impl Mapper {
                 .iter()
                 .flat_map(|k| k.confidence.iter().copied()),
             self.config.submap.confidence_percentile,
+        )
+        .unwrap_or(f32::NEG_INFINITY);
+        let object_thr = percentile(
+            input
+                .keyframes
+                .iter()
+                .flat_map(|k| k.confidence.iter().copied()),
+            self.config.submap.object_confidence_percentile,
         )
         .unwrap_or(f32::NEG_INFINITY);
         let stride = self.config.submap.point_stride.max(1);
@@ -422,7 +432,7 @@ impl Mapper {
                 intrinsics: kf.intrinsics,
                 node: s as u64,
                 node_from_camera: kf.submap_from_camera,
-                confidence_threshold: Some(thr),
+                confidence_threshold: Some(object_thr),
                 embedding: kf.embedding.clone(),
             })?;
             let gt_pose = kf.gt_world_from_camera.map(|p| {
@@ -663,4 +673,19 @@ fn row_major(m: &Matrix4<f64>) -> [f64; 16] {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::percentile;
+
+    #[test]
+    fn percentile_by_nearest_rank() {
+        let v = [5.0f32, f32::NAN, 1.0, 3.0, 2.0, 4.0];
+        assert_eq!(percentile(v.iter().copied(), 0.0), Some(1.0));
+        assert_eq!(percentile(v.iter().copied(), 25.0), Some(2.0));
+        assert_eq!(percentile(v.iter().copied(), 50.0), Some(3.0));
+        assert_eq!(percentile(v.iter().copied(), 100.0), Some(5.0));
+        assert_eq!(percentile([f32::NAN].into_iter(), 50.0), None);
+    }
 }
