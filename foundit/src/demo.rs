@@ -90,6 +90,23 @@ pub struct PathReport {
     pub mean_length_ratio: f64,
 }
 
+/// Task grounding (SG3D protocol) by the offline baseline agent on tasks generated from the world.
+#[derive(Debug, Clone, Serialize)]
+pub struct AgentReport {
+    /// Fraction of steps grounded to the right instance.
+    pub s_acc: f64,
+    /// Fraction of tasks with every step right.
+    pub t_acc: f64,
+    /// Tasks.
+    pub tasks: usize,
+    /// Steps.
+    pub steps: usize,
+    /// Steps whose object is absent, answered "none".
+    pub absent_answered_none: usize,
+    /// Steps whose object is absent.
+    pub absent_steps: usize,
+}
+
 /// Everything `metrics.json` holds.
 #[derive(Debug, Clone, Serialize)]
 pub struct Metrics {
@@ -103,6 +120,8 @@ pub struct Metrics {
     pub paths: PathReport,
     /// Trajectory.
     pub trajectory: TrajectoryReport,
+    /// Sequential task grounding.
+    pub agent: AgentReport,
     /// Mean per-submap timing (ms) per component.
     pub timing_ms_per_submap: SubmapTiming,
     /// Sizes of the map.
@@ -469,19 +488,86 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         paths.mean_length_ratio
     ));
 
+    // Sequential task grounding with the offline baseline agent (SG3D s-acc / t-acc).
+    let tasks = crate::sim_tasks::sim_tasks(&world, "apartment");
+    let gt_objects: Vec<(String, u32, Point3<f64>)> = world
+        .objects()
+        .iter()
+        .map(|o| (o.label.clone(), o.id.0, o.obb.center))
+        .collect();
+    let n_places = mapper.places().len();
+    let n_edges = mapper.places().graph().edge_count();
+    let timing = mean_timing(mapper.timings());
+    let agent = {
+        let mut scene = crate::scene::MapScene::new(&mut mapper, &text, &segmenter)?;
+        let mut predictions = Vec::new();
+        let (mut absent_steps, mut absent_none) = (0usize, 0usize);
+        for (k, t) in tasks.iter().enumerate() {
+            let outcome = agent::BaselineAgent.run(&t.to_task(format!("task-{k}")), &mut scene);
+            let save = opts.out.join(format!("agent/task-{k}.json"));
+            if let Some(dir) = save.parent() {
+                std::fs::create_dir_all(dir).map_err(io(dir))?;
+            }
+            outcome
+                .save(&save)
+                .map_err(|e| PipelineError::Input(e.to_string()))?;
+            let mut answers = Vec::new();
+            for (step, a) in t.action_steps.iter().zip(&outcome.answers) {
+                // An answer is the instance of its label nearest to the (aligned) box centre.
+                let gt_id = a
+                    .as_ref()
+                    .and_then(|id| outcome.graph.objects.get(id))
+                    .and_then(|o| {
+                        let c = align.apply(&Point3::from(o.center));
+                        gt_objects
+                            .iter()
+                            .filter(|(label, _, _)| *label == o.label)
+                            .map(|(_, id, p)| (id, (p - c).norm()))
+                            .filter(|(_, d)| *d < 1.0)
+                            .min_by(|a, b| a.1.total_cmp(&b.1))
+                            .map(|(id, _)| id.to_string())
+                    });
+                if step.target_id.is_none() {
+                    absent_steps += 1;
+                    absent_none += usize::from(a.is_none());
+                }
+                answers.push(gt_id);
+            }
+            predictions.push(answers);
+        }
+        let s = agent::evaluate(&tasks, &predictions)
+            .map_err(|e| PipelineError::Input(e.to_string()))?;
+        AgentReport {
+            s_acc: s.s_acc,
+            t_acc: s.t_acc,
+            tasks: s.tasks,
+            steps: s.steps,
+            absent_answered_none: absent_none,
+            absent_steps,
+        }
+    };
+    let tasks_path = opts.out.join("sg3d_tasks.json");
+    agent::sg3d::write_sg3d(&tasks_path, &tasks)
+        .map_err(|e| PipelineError::Input(e.to_string()))?;
+    log(&format!(
+        "agent (baseline): s-acc {:.3}, t-acc {:.3} over {} tasks",
+        agent.s_acc, agent.t_acc, agent.tasks
+    ));
+
     let metrics = Metrics {
         seed: opts.seed,
         objects,
         rooms,
         paths,
         trajectory,
-        timing_ms_per_submap: mean_timing(mapper.timings()),
+        agent,
+        timing_ms_per_submap: timing,
         map: MapReport {
             frames: stats.frames,
             keyframes: stats.keyframes,
             submaps: stats.submaps,
-            places: mapper.places().len(),
-            place_edges: g.edge_count(),
+            places: n_places,
+            place_edges: n_edges,
         },
         wall_s: start.elapsed().as_secs_f64(),
     };

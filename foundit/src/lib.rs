@@ -15,7 +15,9 @@ pub mod geometry;
 pub mod io;
 pub mod labels;
 pub mod pipeline;
+pub mod scene;
 pub mod sim_source;
+pub mod sim_tasks;
 
 pub use config::Config;
 pub use pipeline::{Anchoring, Mapper, PipelineError};

@@ -103,6 +103,8 @@ fn main() -> anyhow::Result<()> {
                     "rooms.recall": m.rooms.recall,
                     "paths.valid_fraction": m.paths.valid_fraction,
                     "trajectory.ate_rmse_m": m.trajectory.ate_rmse_m,
+                "agent.s_acc": m.agent.s_acc,
+                "agent.t_acc": m.agent.t_acc,
                     "wall_s": m.wall_s,
                 }))?
             );

@@ -133,4 +133,58 @@ fn maps_the_first_rooms_against_ground_truth() {
     // Something that is not in the world is "not present".
     let none = mapper.query_objects("surfboard", &text, &seg).unwrap();
     assert!(matches!(none.result, memory::QueryResult::NotPresent));
+
+    // The agent's tools over the map: the baseline grounds a step to that object, answers "none"
+    // for an absent one, and the task's scene graph holds exactly what it queried.
+    let mut scene = foundit::scene::MapScene::new(&mut mapper, &text, &seg).unwrap();
+    let task = agent::Task {
+        id: "t".into(),
+        description: "tidy up".into(),
+        steps: vec![
+            format!("pick up the {}", object.label),
+            "bring me the surfboard".into(),
+        ],
+    };
+    let out = agent::BaselineAgent.run(&task, &mut scene);
+    let id = out.answers[0].clone().expect("grounded");
+    let info = out.graph.objects.get(&id).expect("in the task graph");
+    let c = align.apply(&Point3::from(info.center));
+    assert!((c - object.obb.center).norm() < 0.5);
+    assert_eq!(out.answers[1], None);
+    assert!(out.graph.absent.contains("surfboard"));
+    assert!(out.graph.objects.values().all(|o| o.label == object.label));
+    use agent::SceneGraph;
+    let cached: Vec<String> = scene.list_cached().into_iter().map(|c| c.query).collect();
+    assert!(cached.contains(&object.label) && cached.contains(&"surfboard".to_string()));
+}
+
+#[test]
+fn sim_tasks_have_unique_existing_targets() {
+    let world = World::generate(&WorldParams::default()).unwrap();
+    let tasks = foundit::sim_tasks::sim_tasks(&world, "apartment");
+    assert!(tasks.len() >= 5, "one task per room with objects");
+    let mut none = 0;
+    for t in &tasks {
+        for s in &t.action_steps {
+            match &s.target_id {
+                None => none += 1,
+                Some(id) => {
+                    let o = world.object(sim::InstanceId(id.parse().unwrap())).unwrap();
+                    assert!(
+                        s.action.contains(&o.label),
+                        "{} names {}",
+                        s.action,
+                        o.label
+                    );
+                    assert_eq!(Some(o.label.clone()), s.label);
+                }
+            }
+        }
+    }
+    assert_eq!(none, 1, "one absent-object step");
+    // The SG3D reader takes what we write.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tasks.json");
+    agent::sg3d::write_sg3d(&path, &tasks).unwrap();
+    assert_eq!(agent::read_sg3d(&path).unwrap(), tasks);
 }
