@@ -20,7 +20,7 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Matrix4, Quaternion, Rotation3, Translation3, UnitQuaternion};
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 
 /// Largest time difference (s) for associating TUM streams.
 pub const TUM_MAX_DT: f64 = 0.02;
@@ -66,22 +66,9 @@ pub enum DatasetError {
 
 type Result<T> = std::result::Result<T, DatasetError>;
 
-/// Pinhole intrinsics with integer pixel centres (`u = fx X/Z + cx`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct CameraIntrinsics {
-    /// Width in pixels.
-    pub width: u32,
-    /// Height in pixels.
-    pub height: u32,
-    /// Focal length x.
-    pub fx: f64,
-    /// Focal length y.
-    pub fy: f64,
-    /// Principal point x.
-    pub cx: f64,
-    /// Principal point y.
-    pub cy: f64,
-}
+/// Intrinsics of a dataset: the memory crate's type, which carries its pixel-centre convention
+/// (TUM and Replica publish integer-centre principal points, e.g. `cx = 319.5` for 640 columns).
+pub type CameraIntrinsics = memory::Intrinsics;
 
 /// An 8-bit RGB image, row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -261,6 +248,7 @@ pub fn open_tum(dir: &Path) -> Result<Dataset> {
             fy: 525.0,
             cx: 319.5,
             cy: 239.5,
+            pixel_centre: memory::PixelCentre::Integer,
         }
     };
     Ok(Dataset {
@@ -361,6 +349,7 @@ pub fn open_replica(dir: &Path) -> Result<Dataset> {
         fy: 600.0,
         cx: 599.5,
         cy: 339.5,
+        pixel_centre: memory::PixelCentre::Integer,
     };
     let mut depth_scale = REPLICA_DEPTH_SCALE;
     for p in [dir.join("cam_params.json"), dir.join("../cam_params.json")] {
@@ -391,6 +380,7 @@ pub fn open_replica(dir: &Path) -> Result<Dataset> {
                 fy: f.camera.fy,
                 cx: f.camera.cx,
                 cy: f.camera.cy,
+                pixel_centre: memory::PixelCentre::Integer,
             };
             depth_scale = f.camera.scale;
             break;
@@ -437,30 +427,44 @@ pub fn open_images(dir: &Path) -> Result<Dataset> {
     })
 }
 
-/// Reads an 8-bit RGB image (PNG: gray, gray+alpha, RGB, RGBA; JPEG: gray or RGB).
-pub fn read_rgb(path: &Path) -> Result<Rgb8> {
-    let bytes = std::fs::read(path).map_err(|source| DatasetError::Io {
+/// Decodes a PNG (optionally expanded to 8-bit colour) into its frame info and pixel buffer.
+fn decode_png(path: &Path, bytes: &[u8], color8: bool) -> Result<(png::OutputInfo, Vec<u8>)> {
+    let fmt = |reason: String| DatasetError::Format {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let mut dec = png::Decoder::new(std::io::Cursor::new(bytes));
+    if color8 {
+        dec.set_transformations(png::Transformations::normalize_to_color8());
+    }
+    let mut reader = dec.read_info().map_err(|e| fmt(e.to_string()))?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| fmt("image too large".into()))?;
+    let mut buf = vec![0u8; size];
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| fmt(e.to_string()))?;
+    Ok((info, buf))
+}
+
+fn read_bytes(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|source| DatasetError::Io {
         path: path.to_path_buf(),
         source,
-    })?;
+    })
+}
+
+/// Reads an 8-bit RGB image (PNG: gray, gray+alpha, RGB, RGBA; JPEG: gray or RGB).
+pub fn read_rgb(path: &Path) -> Result<Rgb8> {
+    let bytes = read_bytes(path)?;
     let fmt = |reason: String| DatasetError::Format {
         path: path.to_path_buf(),
         reason,
     };
     let is_png = bytes.starts_with(&[0x89, b'P', b'N', b'G']);
     if is_png {
-        let mut dec = png::Decoder::new(std::io::Cursor::new(&bytes));
-        dec.set_transformations(png::Transformations::normalize_to_color8());
-        let mut reader = dec.read_info().map_err(|e| fmt(e.to_string()))?;
-        let mut buf = vec![
-            0u8;
-            reader
-                .output_buffer_size()
-                .ok_or_else(|| fmt("image too large".into()))?
-        ];
-        let info = reader
-            .next_frame(&mut buf)
-            .map_err(|e| fmt(e.to_string()))?;
+        let (info, buf) = decode_png(path, &bytes, true)?;
         let (w, h) = (info.width, info.height);
         let n = (w * h) as usize;
         let data = match info.color_type {
@@ -507,25 +511,11 @@ pub fn read_rgb(path: &Path) -> Result<Rgb8> {
 
 /// Reads a 16-bit depth PNG into metres (`value / scale`; 0 = no depth -> NaN).
 pub fn read_depth(path: &Path, scale: f64) -> Result<(u32, u32, Vec<f32>)> {
-    let file = std::fs::File::open(path).map_err(|source| DatasetError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
     let fmt = |reason: String| DatasetError::Format {
         path: path.to_path_buf(),
         reason,
     };
-    let dec = png::Decoder::new(std::io::BufReader::new(file));
-    let mut reader = dec.read_info().map_err(|e| fmt(e.to_string()))?;
-    let mut buf = vec![
-        0u8;
-        reader
-            .output_buffer_size()
-            .ok_or_else(|| fmt("image too large".into()))?
-    ];
-    let info = reader
-        .next_frame(&mut buf)
-        .map_err(|e| fmt(e.to_string()))?;
+    let (info, buf) = decode_png(path, &read_bytes(path)?, false)?;
     if info.color_type != png::ColorType::Grayscale || info.bit_depth != png::BitDepth::Sixteen {
         return Err(fmt(format!(
             "depth must be a 16-bit grayscale PNG, got {:?} {:?}",

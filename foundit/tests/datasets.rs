@@ -38,6 +38,7 @@ fn tum_round_trip() {
         fy: 5.0,
         cx: 1.5,
         cy: 1.0,
+        pixel_centre: memory::PixelCentre::Integer,
     };
     let mut frames = Vec::new();
     for i in 0..3 {
