@@ -62,7 +62,7 @@ impl Default for QueryConfig {
 
 /// Points of one instance seen in one keyframe, kept in the camera frame so the instance can be
 /// re-transformed when the keyframe's node moves.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Observation {
     /// Source keyframe.
     pub keyframe: KeyframeId,
@@ -148,6 +148,25 @@ struct CacheEntry {
     result: QueryResult,
     /// keyframe count when resolved ("not present" is re-asked once new keyframes arrive)
     keyframes_seen: usize,
+}
+
+const CACHE_FORMAT: &str = "foundit-object-cache";
+/// Version of the file written by [`ObjectMemory::save_cache`].
+pub const CACHE_VERSION: u32 = 1;
+
+#[derive(Serialize, Deserialize)]
+struct CacheFile {
+    format: String,
+    version: u32,
+    entries: Vec<CachedEntry>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct CachedEntry {
+    query: String,
+    keyframes_seen: usize,
+    /// `None`: not present; else the observations of each instance.
+    instances: Option<Vec<Vec<Observation>>>,
 }
 
 /// Keyframe visual memory + cached memory.
@@ -289,6 +308,89 @@ impl ObjectMemory {
     /// Drops one cached query (normalized first); returns whether it was cached.
     pub fn invalidate(&mut self, text: &str) -> bool {
         self.cache.remove(&normalize_query(text)).is_some()
+    }
+
+    /// Writes the cached memory to `path` atomically (JSON: per normalized query either "not
+    /// present" or, per instance, its observations with camera-frame points). Boxes and world
+    /// points are not stored: [`Self::load_cache`] rebuilds them with the nodes' current transforms.
+    pub fn save_cache(&self, path: &std::path::Path) -> Result<()> {
+        let mut entries: Vec<CachedEntry> = self
+            .cache
+            .iter()
+            .map(|(q, e)| CachedEntry {
+                query: q.clone(),
+                keyframes_seen: e.keyframes_seen,
+                instances: match &e.result {
+                    QueryResult::NotPresent => None,
+                    QueryResult::Found(v) => {
+                        Some(v.iter().map(|i| i.observations.clone()).collect())
+                    }
+                },
+            })
+            .collect();
+        entries.sort_by(|a, b| a.query.cmp(&b.query));
+        let file = CacheFile {
+            format: CACHE_FORMAT.into(),
+            version: CACHE_VERSION,
+            entries,
+        };
+        let json = serde_json::to_vec(&file).map_err(|source| MemoryError::Json {
+            what: path.display().to_string(),
+            source,
+        })?;
+        crate::io::write_atomic(path, &json, self.store.durable())
+    }
+
+    /// Replaces the cached memory with the one saved at `path` (see [`Self::save_cache`]); returns
+    /// how many queries were restored. An entry that names a keyframe this store does not hold
+    /// (a cache from another map, or from keyframes rolled back after a crash) is dropped rather
+    /// than trusted.
+    pub fn load_cache(&mut self, path: &std::path::Path) -> Result<usize> {
+        let bytes = crate::io::read_all(path)?;
+        let file: CacheFile =
+            serde_json::from_slice(&bytes).map_err(|source| MemoryError::Json {
+                what: path.display().to_string(),
+                source,
+            })?;
+        if file.format != CACHE_FORMAT || file.version != CACHE_VERSION {
+            return Err(MemoryError::Format {
+                path: path.into(),
+                message: format!(
+                    "format {} version {}, expected {CACHE_FORMAT} {CACHE_VERSION}",
+                    file.format, file.version
+                ),
+            });
+        }
+        let mut cache = HashMap::new();
+        for e in file.entries {
+            let result = match e.instances {
+                None => QueryResult::NotPresent,
+                Some(list) => {
+                    let known = list.iter().flatten().all(|o| {
+                        (o.keyframe as usize) < self.store.len()
+                            && self.store.world_from_camera(o.keyframe).is_ok()
+                    });
+                    if !known || list.is_empty() {
+                        continue;
+                    }
+                    let mut v = Vec::with_capacity(list.len());
+                    for obs in list {
+                        v.push(build_instance(&self.store, obs, &self.config)?);
+                    }
+                    QueryResult::Found(v.into())
+                }
+            };
+            cache.insert(
+                e.query,
+                CacheEntry {
+                    result,
+                    keyframes_seen: e.keyframes_seen,
+                },
+            );
+        }
+        let n = cache.len();
+        self.cache = cache;
+        Ok(n)
     }
 
     /// Moves nodes (e.g. after a loop closure) and re-transforms every cached object seen from a

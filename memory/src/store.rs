@@ -63,6 +63,45 @@ struct Header {
     dim: usize,
 }
 
+/// JSON for an `f32` that may be infinite: finite values as numbers, `inf` / `-inf` / `nan` as
+/// strings (serde_json would write `null` and fail to read it back).
+mod nonfinite_f32 {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f32, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f32(*v)
+        } else if v.is_nan() {
+            s.serialize_str("nan")
+        } else if *v > 0.0 {
+            s.serialize_str("inf")
+        } else {
+            s.serialize_str("-inf")
+        }
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Repr {
+        Number(f32),
+        Text(String),
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f32, D::Error> {
+        match Repr::deserialize(d)? {
+            Repr::Number(x) => Ok(x),
+            Repr::Text(t) => match t.as_str() {
+                "inf" => Ok(f32::INFINITY),
+                "-inf" => Ok(f32::NEG_INFINITY),
+                "nan" => Ok(f32::NAN),
+                other => Err(serde::de::Error::custom(format!(
+                    "expected a number, \"inf\", \"-inf\" or \"nan\", got \"{other}\""
+                ))),
+            },
+        }
+    }
+}
+
 /// What the store keeps in RAM about a keyframe (everything but pixels and embedding).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KeyframeMeta {
@@ -75,7 +114,9 @@ pub struct KeyframeMeta {
     /// `node_from_camera`, row-major 4x4 (identity when each keyframe is its own node).
     pub node_from_camera: [f64; 16],
     /// Pixels with confidence `>=` this are used for back-projection (ties kept, so a constant
-    /// confidence keeps every pixel).
+    /// confidence keeps every pixel). `-inf` keeps every pixel (stored as the string `"-inf"`:
+    /// JSON has no infinities).
+    #[serde(with = "nonfinite_f32")]
     pub confidence_threshold: f32,
     /// Whether a confidence image is stored.
     pub has_confidence: bool,
@@ -346,6 +387,11 @@ impl KeyframeStore {
         self.durable = durable;
     }
 
+    /// Whether writes are fsynced (see [`Self::set_durable`]).
+    pub fn durable(&self) -> bool {
+        self.durable
+    }
+
     /// What the last [`Self::open`] repaired.
     pub fn recovery(&self) -> &Recovery {
         &self.recovery
@@ -525,6 +571,51 @@ impl KeyframeStore {
         self.embeddings.extend_from_slice(&embedding);
         self.keyframes.push(meta);
         Ok(id)
+    }
+
+    /// Keeps the first `len` keyframes and removes the rest from the log, the folder and RAM (a map
+    /// rolls back to its last consistent state after a crash between inserting a submap's keyframes
+    /// and recording the submap). The log is cut at a record boundary and fsynced before the
+    /// keyframe folders go, so a crash during `truncate` leaves either the old or the new store.
+    /// `len >= self.len()` does nothing.
+    pub fn truncate(&mut self, len: usize) -> Result<()> {
+        if len >= self.keyframes.len() {
+            return Ok(());
+        }
+        let lpath = self.root.join(LOG_FILE);
+        let bytes = read_all(&lpath)?;
+        let mut at = 16usize;
+        for _ in 0..len {
+            let mlen = u32_at(&bytes, at + 8).ok_or_else(|| MemoryError::Truncated {
+                path: lpath.clone(),
+                message: "record header while truncating".into(),
+            })? as usize;
+            at += 12 + mlen + self.dim * 4 + 8;
+        }
+        if at > bytes.len() {
+            return Err(MemoryError::Truncated {
+                path: lpath,
+                message: "record while truncating".into(),
+            });
+        }
+        let f = fs::OpenOptions::new()
+            .write(true)
+            .open(&lpath)
+            .map_err(io_err(&lpath))?;
+        f.set_len(at as u64).map_err(io_err(&lpath))?;
+        f.sync_all().map_err(io_err(&lpath))?;
+        let kf = self.root.join(KF_DIR);
+        for id in len..self.keyframes.len() {
+            let d = kf.join(kf_dir_name(id as KeyframeId));
+            if d.exists() {
+                fs::remove_dir_all(&d).map_err(io_err(&d))?;
+            }
+        }
+        sync_dir(&kf)?;
+        self.keyframes.truncate(len);
+        self.embeddings.truncate(len * self.dim);
+        self.quantized = crate::score::QuantizedRows::from_matrix(&self.embeddings, self.dim);
+        Ok(())
     }
 
     /// Sets (or moves) the world transforms of nodes, e.g. after an optimizer run or loop closure,

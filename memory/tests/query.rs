@@ -265,3 +265,57 @@ fn unposed_keyframes_are_skipped_and_errors_are_typed() {
         Err(memory::MemoryError::SizeMismatch { .. })
     ));
 }
+
+#[test]
+fn cache_survives_reopen_and_follows_moved_nodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = world();
+    let mut mem = build(dir.path(), &w);
+    let text = MockText { dim: DIM };
+    let seg = MockSegmenter {
+        world: &w,
+        min_pixels: 20,
+        calls: Default::default(),
+    };
+    let keyboards = mem
+        .query("keyboard", &text, &seg)
+        .unwrap()
+        .result
+        .instances()
+        .to_vec();
+    assert!(!keyboards.is_empty());
+    let absent = mem.query("giraffe", &text, &seg).unwrap();
+    assert_eq!(absent.result, memory::QueryResult::NotPresent);
+    let cache = dir.path().join("cache.json");
+    mem.save_cache(&cache).unwrap();
+    // a fresh process: reopen the store, move every node, load the cache
+    let store = KeyframeStore::open(dir.path()).unwrap();
+    let mut again = ObjectMemory::new(store, *mem.config());
+    let shift = Matrix4::new_translation(&Vector3::new(0.3, 0.1, -0.2));
+    let moved: Vec<(u64, Matrix4<f64>)> = (0..again.store().len() as u64)
+        .map(|n| (n, shift * again.store().world_from_node(n).unwrap()))
+        .collect();
+    again.set_world_from_nodes(&moved).unwrap();
+    assert_eq!(again.load_cache(&cache).unwrap(), 2);
+    let hit = again.cached("keyboard").unwrap();
+    assert!(hit.from_cache);
+    assert_eq!(hit.result.instances().len(), keyboards.len());
+    for (a, b) in keyboards.iter().zip(hit.result.instances()) {
+        // rebuilt from the camera-frame points with the moved nodes: shifted by exactly `shift`
+        assert!((b.bbox.center - (a.bbox.center + Vector3::new(0.3, 0.1, -0.2))).norm() < 1e-9);
+        assert_eq!(a.score, b.score);
+    }
+    assert_eq!(
+        again.cached("giraffe").unwrap().result,
+        memory::QueryResult::NotPresent
+    );
+    // a corrupt or foreign file is a typed error and leaves the cache as it was
+    std::fs::write(&cache, b"{\"format\":\"x\",\"version\":1,\"entries\":[]}").unwrap();
+    assert!(matches!(
+        again.load_cache(&cache).unwrap_err(),
+        memory::MemoryError::Format { .. }
+    ));
+    std::fs::write(&cache, b"{\"format\"").unwrap();
+    assert!(again.load_cache(&cache).is_err());
+    assert!(again.cached("keyboard").is_some());
+}

@@ -326,3 +326,44 @@ proptest! {
         prop_assert_eq!(fast, slow);
     }
 }
+
+#[test]
+fn truncate_rolls_back_to_a_prefix_that_reopens() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = KeyframeStore::create(dir.path(), DIM).unwrap();
+    for i in 0..6 {
+        s.insert(kf(i)).unwrap();
+    }
+    let kept: Vec<Vec<f32>> = (0..4).map(|i| s.embedding(i).unwrap().to_vec()).collect();
+    s.truncate(4).unwrap();
+    assert_eq!(s.len(), 4);
+    assert!(s.embedding(4).is_err());
+    assert!(!dir.path().join("kf").join("00000004").exists());
+    assert!(!dir.path().join("kf").join("00000005").exists());
+    // appending after a truncate continues the ids
+    assert_eq!(s.insert(kf(9)).unwrap(), 4);
+    drop(s);
+    let s = KeyframeStore::open(dir.path()).unwrap();
+    assert_eq!(s.len(), 5);
+    assert_eq!(s.recovery().removed_folders, 0);
+    for (i, e) in kept.iter().enumerate() {
+        assert_eq!(s.embedding(i as u32).unwrap(), &e[..]);
+    }
+    assert_eq!(s.load_depth(4).unwrap().data, kf(9).depth.data);
+}
+
+#[test]
+fn keyframe_without_confidence_reopens() {
+    // its threshold is -inf, which JSON cannot hold as a number
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = KeyframeStore::create(dir.path(), DIM).unwrap();
+    let mut k = kf(3);
+    k.confidence = None;
+    s.insert(k).unwrap();
+    drop(s);
+    let s = KeyframeStore::open(dir.path()).unwrap();
+    assert_eq!(
+        s.keyframe(0).unwrap().confidence_threshold,
+        f32::NEG_INFINITY
+    );
+}
