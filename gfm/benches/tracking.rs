@@ -40,7 +40,31 @@ fn texture(w: usize, h: usize, dx: f32, dy: f32) -> GrayImage {
             }
         }
     }
+    // 8-bit like a camera frame (and like the frames OpenCV's peer timing reads)
+    for v in &mut data {
+        *v = v.round().clamp(0.0, 255.0);
+    }
     GrayImage::new(w, h, data).unwrap()
+}
+
+/// Writes the frames (u8) and corners (f32 pairs) for `tests/peers/opencv_lk_timing.py`.
+fn dump(a: &GrayImage, b: &GrayImage, corners: &[(f32, f32)]) {
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("gfm-bench-lk");
+    std::fs::create_dir_all(&dir).unwrap();
+    let to_u8 = |g: &GrayImage| g.data.iter().map(|&v| v as u8).collect::<Vec<u8>>();
+    std::fs::write(dir.join("a.u8"), to_u8(a)).unwrap();
+    std::fs::write(dir.join("b.u8"), to_u8(b)).unwrap();
+    let pts: Vec<u8> = corners
+        .iter()
+        .flat_map(|c| [c.0.to_le_bytes(), c.1.to_le_bytes()])
+        .flatten()
+        .collect();
+    std::fs::write(dir.join("p.f32"), pts).unwrap();
+    std::fs::write(dir.join("size.txt"), format!("{} {}", a.width, a.height)).unwrap();
+    eprintln!(
+        "frames and corners for the OpenCV timing written to {}",
+        dir.display()
+    );
 }
 
 fn bench(c: &mut Criterion) {
@@ -57,6 +81,7 @@ fn bench(c: &mut Criterion) {
     let lk = LkParams::default();
     let pa = Pyramid::new(&a, lk.max_level);
     let pb = Pyramid::new(&b, lk.max_level);
+    dump(&a, &b, &corners);
     let t = track(&pa, &pb, &corners, None, &lk).unwrap();
     eprintln!(
         "{} of {} tracks ok",
@@ -66,8 +91,23 @@ fn bench(c: &mut Criterion) {
     c.bench_function("lk_track_1000_corners_518x294", |bch| {
         bch.iter(|| track(&pa, &pb, &corners, None, &lk).unwrap())
     });
+    // the per-frame cost of the keyframe selector: the new frame's pyramid + tracking from the keyframe
+    // (whose gradients were computed once, when it became the source)
+    c.bench_function("lk_frame_pyramid_and_track_1000_518x294", |bch| {
+        bch.iter(|| {
+            let pb = Pyramid::new(&b, lk.max_level);
+            track(&pa, &pb, &corners, None, &lk).unwrap()
+        })
+    });
     c.bench_function("pyramid_518x294", |bch| {
         bch.iter(|| Pyramid::new(&b, lk.max_level))
+    });
+    c.bench_function("pyramid_with_gradients_518x294", |bch| {
+        bch.iter(|| {
+            let p = Pyramid::new(&b, lk.max_level);
+            p.prepare_source();
+            p
+        })
     });
     c.bench_function("shi_tomasi_518x294", |bch| {
         bch.iter(|| good_features(&a, &CornerParams::default()))
