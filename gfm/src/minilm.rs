@@ -8,11 +8,19 @@
 //! `e = sum_i m_i h_i / sum_i m_i`; L2 normalization `e / |e|`. The tokenizer file pads every input to
 //! 128 tokens; padding only adds masked positions, so the encoder runs on the real tokens alone,
 //! which gives the same embedding.
+//!
+//! # Cost
+//! A short query has a handful of tokens, so each dense layer is a few matrix-vector products and
+//! the time is the pass over the 42 MB of encoder weights: the dense layers keep `W` in its stored
+//! `[out, in]` layout and dot every weight row with all tokens (query, key and value fused into one
+//! layer), rows split over rayon, with an AVX2 + FMA build picked at run time on x86-64; attention,
+//! LayerNorm and GELU stay candle ops.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{D, DType, Device, Tensor};
+use rayon::prelude::*;
 use unicode_normalization::UnicodeNormalization;
 
 use crate::error::{GfmError, Result};
@@ -205,9 +213,133 @@ struct Linear {
     b: Tensor,
 }
 
-impl Linear {
+/// A dense layer `y = x W^T + b` with `W` kept in its stored `[out, in]` row-major layout.
+///
+/// A query has a handful of tokens, so a layer is a few matrix-vector products: the cost is streaming
+/// the weights once (42 MB for the six layers). A general GEMM packs the weight matrix on every call
+/// (three passes over it); here each weight row is read once and dotted with every token
+/// ([`dense_rows`]), rows split over rayon.
+struct Dense {
+    w: Vec<f32>,
+    b: Vec<f32>,
+    inputs: usize,
+    outputs: usize,
+}
+
+impl Dense {
+    fn from_linear(l: &Linear) -> Result<Self> {
+        let (outputs, inputs) = l.w.dims2()?;
+        Ok(Self {
+            w: l.w.flatten_all()?.to_vec1()?,
+            b: l.b.to_vec1()?,
+            inputs,
+            outputs,
+        })
+    }
+
+    /// Query, key and value projections fused into one `[3 out, in]` layer.
+    fn fused(parts: &[Linear]) -> Result<Self> {
+        let ws: Vec<Tensor> = parts.iter().map(|l| l.w.clone()).collect();
+        let bs: Vec<Tensor> = parts.iter().map(|l| l.b.clone()).collect();
+        Self::from_linear(&Linear {
+            w: Tensor::cat(&ws, 0)?,
+            b: Tensor::cat(&bs, 0)?,
+        })
+    }
+
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(x.broadcast_matmul(&self.w.t()?)?.broadcast_add(&self.b)?)
+        let (n, k) = x.dims2()?;
+        if k != self.inputs {
+            return Err(GfmError::InvalidInput(format!(
+                "dense layer expects {} inputs, got {k}",
+                self.inputs
+            )));
+        }
+        let xs: Vec<f32> = x.flatten_all()?.to_vec1()?;
+        // y^T [out, n], row block by row block
+        let mut yt = vec![0.0f32; self.outputs * n];
+        const ROWS: usize = 64;
+        yt.par_chunks_mut(ROWS * n)
+            .enumerate()
+            .for_each(|(blk, out)| {
+                let o0 = blk * ROWS;
+                let rows = out.len() / n;
+                dense_rows(
+                    &xs,
+                    n,
+                    &self.w[o0 * k..(o0 + rows) * k],
+                    &self.b[o0..o0 + rows],
+                    k,
+                    out,
+                );
+            });
+        Ok(Tensor::from_vec(yt, (self.outputs, n), &Device::Cpu)?
+            .t()?
+            .contiguous()?)
+    }
+}
+
+/// `out[o * n + t] = b[o] + dot(w[o], x[t])` for the weight rows `w` (`[rows, k]`) and the tokens `x`
+/// (`[n, k]`); the AVX2 + FMA build of the same code where the CPU has it.
+fn dense_rows(x: &[f32], n: usize, w: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            #[allow(unsafe_code)]
+            // SAFETY: `dense_rows_avx2` only enables AVX2 and FMA, which the running CPU has
+            // (checked just above).
+            unsafe {
+                dense_rows_avx2(x, n, w, b, k, out)
+            };
+            return;
+        }
+    }
+    dense_rows_generic::<false>(x, n, w, b, k, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn dense_rows_avx2(x: &[f32], n: usize, w: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
+    dense_rows_generic::<true>(x, n, w, b, k, out);
+}
+
+/// See [`dense_rows`]; `F` selects fused multiply-adds (only in the FMA build: without hardware FMA
+/// `mul_add` is a slow library call).
+#[inline(always)]
+fn dense_rows_generic<const F: bool>(
+    x: &[f32],
+    n: usize,
+    w: &[f32],
+    b: &[f32],
+    k: usize,
+    out: &mut [f32],
+) {
+    // 32 lanes = four independent 8-lane accumulator chains (FMA latency is hidden)
+    const L: usize = 32;
+    let tail = k / L * L;
+    for ((wr, &bias), o) in w.chunks_exact(k).zip(b).zip(out.chunks_exact_mut(n)) {
+        for (xt, y) in x.chunks_exact(k).zip(o.iter_mut()) {
+            let mut acc = [0.0f32; L];
+            for (wc, xc) in wr.chunks_exact(L).zip(xt.chunks_exact(L)) {
+                let (Ok(wc), Ok(xc)) = (<&[f32; L]>::try_from(wc), <&[f32; L]>::try_from(xc))
+                else {
+                    continue;
+                };
+                for l in 0..L {
+                    acc[l] = if F {
+                        wc[l].mul_add(xc[l], acc[l])
+                    } else {
+                        acc[l] + wc[l] * xc[l]
+                    };
+                }
+            }
+            let mut sum: f32 = acc.iter().sum();
+            for (wv, xv) in wr[tail..].iter().zip(&xt[tail..]) {
+                sum += wv * xv;
+            }
+            *y = sum + bias;
+        }
     }
 }
 
@@ -228,13 +360,11 @@ impl LayerNorm {
 }
 
 struct Layer {
-    q: Linear,
-    k: Linear,
-    v: Linear,
-    attn_out: Linear,
+    qkv: Dense,
+    attn_out: Dense,
     ln1: LayerNorm,
-    inter: Linear,
-    out: Linear,
+    inter: Dense,
+    out: Dense,
     ln2: LayerNorm,
 }
 
@@ -329,13 +459,11 @@ impl MiniLm {
             let ln2 = lin(&format!("{p}.output.LayerNorm"));
             let (ln1, ln2) = (ln_from(ln1, eps)?, ln_from(ln2, eps)?);
             layers.push(Layer {
-                q,
-                k,
-                v,
-                attn_out,
+                qkv: Dense::fused(&[q, k, v])?,
+                attn_out: Dense::from_linear(&attn_out)?,
                 ln1,
-                inter,
-                out,
+                inter: Dense::from_linear(&inter)?,
+                out: Dense::from_linear(&out)?,
                 ln2,
             });
         }
@@ -408,9 +536,10 @@ impl MiniLm {
                     .transpose(0, 1)?
                     .contiguous()?)
             };
-            let q = split(l.q.forward(&x)?)?;
-            let k = split(l.k.forward(&x)?)?;
-            let v = split(l.v.forward(&x)?)?;
+            let qkv = l.qkv.forward(&x)?;
+            let q = split(qkv.narrow(1, 0, self.hidden)?)?;
+            let k = split(qkv.narrow(1, self.hidden, self.hidden)?)?;
+            let v = split(qkv.narrow(1, 2 * self.hidden, self.hidden)?)?;
             let scores = (q.matmul(&k.t()?)? * scale)?;
             let probs = candle_nn::ops::softmax_last_dim(&scores)?;
             let ctx = probs
