@@ -1,0 +1,578 @@
+//! Exports checked by outside readers: the Spark-DSG JSON loads in `spark_dsg` (PyPI 1.1.3) with the
+//! right node and edge counts, our JSON round-trips (and refuses other versions), the PLY is read by
+//! open3d with the right point count, the PNG decodes to a non-trivial map (sizes, colours, the path
+//! colour) and, with `--features rerun`, the `.rrd` reads back in `rerun-sdk` 0.36.3 with the
+//! expected entity paths.
+//!
+//! The scene is hand-built: a 6 x 4 m floor integrated into a real `places::PlacesLayer`, three
+//! regions from two queries (one place set overlapping, so places can have two room parents),
+//! three objects (one yawed by 30 degrees, one on a shelf 1.2 m above the floor), a trajectory, a
+//! sparse coloured map and one planned path.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use foundit::export::{
+    self, ExportError, ExportOptions, MapPoint, SceneGraph, TopDownStyle, TrajectoryPoint,
+    object_parts, region_parts,
+};
+use memory::{ObjectInstance, Observation, OrientedBox};
+use nalgebra::{Matrix4, Point3, Rotation3, Vector3};
+use places::petgraph::stable_graph::NodeIndex;
+use places::{GroundPoint, KeyframeId, PlacesLayer, Route, SubmapId, SubmapObservation};
+use regions::Region;
+use serde_json::Value;
+
+fn python() -> PathBuf {
+    let p = std::env::var_os("FOUNDIT_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join(".venv/bin/python")
+        });
+    assert!(
+        p.exists(),
+        "Python peer interpreter {} not found: run ./setup.sh (or set FOUNDIT_PYTHON)",
+        p.display()
+    );
+    p
+}
+
+/// Runs a peer script on `file` and parses its one-line JSON output.
+fn peer(script: &str, file: &Path) -> Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/peers")
+        .join(script);
+    let out = Command::new(python())
+        .arg(&script)
+        .arg(file)
+        .output()
+        .expect("run the Python peer");
+    assert!(
+        out.status.success(),
+        "{} failed (run ./setup.sh if a package is missing):\n{}",
+        script.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().last().expect("peer output");
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("peer output {line}: {e}"))
+}
+
+struct Fixture {
+    layer: PlacesLayer,
+    objects: Vec<(String, Vec<ObjectInstance>)>,
+    regions: Vec<(String, Vec<Region<NodeIndex>>)>,
+    trajectory: Vec<TrajectoryPoint>,
+    points: Vec<MapPoint>,
+}
+
+fn instance(
+    center: Point3<f64>,
+    extents: Vector3<f64>,
+    yaw: f64,
+    keyframes: &[u32],
+) -> ObjectInstance {
+    let rotation = *Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).matrix();
+    let bbox = OrientedBox {
+        center,
+        rotation,
+        extents,
+    };
+    // 64 points on a 4 x 4 x 4 lattice inside the box.
+    let mut points = Vec::new();
+    for i in 0..4 {
+        for j in 0..4 {
+            for k in 0..4 {
+                let s = Vector3::new(
+                    (f64::from(i) + 0.5) / 4.0 - 0.5,
+                    (f64::from(j) + 0.5) / 4.0 - 0.5,
+                    (f64::from(k) + 0.5) / 4.0 - 0.5,
+                );
+                points.push(center + rotation * s.component_mul(&extents));
+            }
+        }
+    }
+    ObjectInstance {
+        bbox,
+        points,
+        score: 0.3,
+        observations: keyframes
+            .iter()
+            .map(|&k| Observation {
+                keyframe: k,
+                node: 0,
+                mask_score: 0.9,
+                similarity: 0.3,
+                camera_points: Vec::new(),
+            })
+            .collect(),
+    }
+}
+
+fn fixture() -> Fixture {
+    let mut layer = PlacesLayer::new(places::Params::default()).unwrap();
+    // Ground points every 5 cm on a 6 x 4 m floor at z = 0; the keyframe is the 1 m column.
+    let mut ground = Vec::new();
+    for i in 0..120 {
+        for j in 0..80 {
+            let (x, y) = (0.025 + 0.05 * f64::from(i), 0.025 + 0.05 * f64::from(j));
+            ground.push(GroundPoint {
+                position: Point3::new(x, y, 0.0),
+                keyframe: KeyframeId(x.floor() as u64),
+            });
+        }
+    }
+    layer
+        .integrate_submap(
+            SubmapId(0),
+            &SubmapObservation {
+                ground: &ground,
+                other: &[],
+                world_from_submap: Matrix4::identity(),
+                up_hint: Some(Vector3::z()),
+            },
+        )
+        .unwrap();
+    assert!(layer.len() > 50, "fixture floor has {} places", layer.len());
+
+    let g = layer.graph();
+    let region = |pred: &dyn Fn(&Point3<f64>) -> bool, score: f64| {
+        let places: Vec<NodeIndex> = g.node_indices().filter(|n| pred(&g[*n].centre)).collect();
+        let mut c = [0.0; 3];
+        for n in &places {
+            let p = g[*n].centre;
+            c[0] += p.x / places.len() as f64;
+            c[1] += p.y / places.len() as f64;
+            c[2] += p.z / places.len() as f64;
+        }
+        Region {
+            places,
+            score,
+            centroid: c,
+        }
+    };
+    let regions = vec![
+        ("kitchen".to_string(), vec![region(&|p| p.x < 3.0, 0.8)]),
+        (
+            "bedroom".to_string(),
+            vec![
+                region(&|p| p.x >= 3.0 && p.y < 2.0, 0.7),
+                region(&|p| p.x >= 3.0 && p.y >= 2.0, 0.6),
+            ],
+        ),
+        // A second query that overlaps the kitchen: places get two room parents.
+        (
+            "place to cook".to_string(),
+            vec![region(&|p| p.x < 1.5, 0.5)],
+        ),
+    ];
+    let objects = vec![
+        (
+            "chair".to_string(),
+            vec![
+                instance(
+                    Point3::new(1.0, 1.0, 0.45),
+                    Vector3::new(0.5, 0.5, 0.9),
+                    0.0,
+                    &[1, 1, 2],
+                ),
+                instance(
+                    Point3::new(4.2, 3.0, 0.45),
+                    Vector3::new(0.5, 0.6, 0.9),
+                    30f64.to_radians(),
+                    &[4],
+                ),
+            ],
+        ),
+        (
+            "mug".to_string(),
+            // On a shelf: 1.2 m above the floor, still attached to the floor below.
+            vec![instance(
+                Point3::new(5.0, 1.0, 1.2),
+                Vector3::new(0.1, 0.1, 0.12),
+                0.0,
+                &[5],
+            )],
+        ),
+    ];
+    let trajectory = (0..12)
+        .map(|k| TrajectoryPoint {
+            keyframe: k,
+            position: [
+                0.5 + 0.45 * f64::from(k),
+                2.0 + 0.5 * (f64::from(k) * 0.7).sin(),
+                1.2,
+            ],
+        })
+        .collect();
+    let mut points = Vec::new();
+    for i in 0..30 {
+        for j in 0..20 {
+            points.push(MapPoint {
+                position: [0.1 + 0.2 * f64::from(i), 0.1 + 0.2 * f64::from(j), 2.4],
+                color: [(i * 8) as u8, (j * 12) as u8, 200],
+            });
+        }
+    }
+    Fixture {
+        layer,
+        objects,
+        regions,
+        trajectory,
+        points,
+    }
+}
+
+fn build(f: &Fixture) -> SceneGraph {
+    let objects = f.objects.iter().flat_map(|(q, v)| object_parts(q, v));
+    let regions = f.regions.iter().flat_map(|(q, v)| region_parts(q, v));
+    let mut sg = SceneGraph::from_parts(
+        &f.layer,
+        objects,
+        regions,
+        f.trajectory.iter().copied(),
+        &ExportOptions::default(),
+    )
+    .unwrap()
+    .with_points(f.points.iter().copied());
+    let Route::Found(path) = f
+        .layer
+        .shortest_path_between_points(&Point3::new(0.3, 0.3, 0.0), &Point3::new(5.7, 3.7, 0.0))
+    else {
+        panic!("fixture path unreachable");
+    };
+    sg.add_path("kitchen -> bedroom", &path).unwrap();
+    sg
+}
+
+#[test]
+fn scene_graph_edges_follow_the_parts() {
+    let f = fixture();
+    let sg = build(&f);
+    assert_eq!(sg.places.len(), f.layer.len());
+    assert_eq!(sg.place_edges.len(), f.layer.graph().edge_count());
+    assert_eq!(sg.objects.len(), 3);
+    assert_eq!(sg.regions.len(), 4);
+    let member: usize = f
+        .regions
+        .iter()
+        .flat_map(|(_, v)| v.iter().map(|r| r.places.len()))
+        .sum();
+    assert_eq!(sg.region_place_edges.len(), member);
+    // Every object has a place; its place is the nearest (horizontally) floor tile.
+    assert_eq!(sg.object_place_edges.len(), 3);
+    for e in &sg.object_place_edges {
+        let o = sg.objects.iter().find(|o| o.id == e.object).unwrap();
+        let p = &sg.places[e.place as usize];
+        let h = |c: &[f64; 3]| ((c[0] - o.center[0]).powi(2) + (c[1] - o.center[1]).powi(2)).sqrt();
+        assert!((h(&p.centre) - e.distance).abs() < 1e-12);
+        let best = sg
+            .places
+            .iter()
+            .map(|q| h(&q.centre))
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            (e.distance - best).abs() < 1e-12,
+            "{} not nearest",
+            e.object
+        );
+        assert!(e.distance <= 0.5 * sg.tile_size * std::f64::consts::SQRT_2 + 1e-9);
+    }
+    assert_eq!(sg.objects[0].keyframes, vec![1, 2]);
+    assert_eq!(sg.objects[0].id, "chair#0");
+    assert_eq!(sg.objects[2].id, "mug#0");
+    assert_eq!(sg.regions[2].id, "bedroom@1");
+    // A region naming a node the graph does not have is refused.
+    let bad = Region {
+        places: vec![NodeIndex::new(100_000)],
+        score: 1.0,
+        centroid: [0.0; 3],
+    };
+    let err = SceneGraph::from_parts(
+        &f.layer,
+        std::iter::empty(),
+        region_parts("nowhere", std::slice::from_ref(&bad)),
+        std::iter::empty(),
+        &ExportOptions::default(),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, ExportError::UnknownPlace { node: 100_000, .. }),
+        "{err}"
+    );
+}
+
+#[test]
+fn json_round_trips_and_checks_its_version() {
+    let sg = build(&fixture());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sub/scene_graph.json");
+    export::write_json(&sg, &path).unwrap();
+    let back = export::read_json(&path).unwrap();
+    assert_eq!(back, sg);
+    // No temporary file is left next to it.
+    let names: Vec<_> = std::fs::read_dir(path.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 1, "{names:?}");
+
+    let mut v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    assert_eq!(v["schema"], export::SCHEMA);
+    assert_eq!(v["version"], export::SCHEMA_VERSION);
+    v["version"] = Value::from(export::SCHEMA_VERSION + 1);
+    let newer = dir.path().join("newer.json");
+    std::fs::write(&newer, serde_json::to_vec(&v).unwrap()).unwrap();
+    match export::read_json(&newer) {
+        Err(ExportError::Version {
+            found, supported, ..
+        }) => {
+            assert_eq!(
+                (found, supported),
+                (export::SCHEMA_VERSION + 1, export::SCHEMA_VERSION)
+            );
+        }
+        other => panic!("expected a version error, got {other:?}"),
+    }
+    v["schema"] = Value::from("something-else");
+    std::fs::write(&newer, serde_json::to_vec(&v).unwrap()).unwrap();
+    assert!(matches!(
+        export::read_json(&newer),
+        Err(ExportError::Schema { .. })
+    ));
+    // A dangling edge is refused on read.
+    let mut v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    v["place_edges"][0]["b"] = Value::from(1_000_000);
+    std::fs::write(&newer, serde_json::to_vec(&v).unwrap()).unwrap();
+    assert!(matches!(
+        export::read_json(&newer),
+        Err(ExportError::Invalid(_))
+    ));
+    std::fs::write(&newer, b"{ not json").unwrap();
+    assert!(matches!(
+        export::read_json(&newer),
+        Err(ExportError::Json { .. })
+    ));
+}
+
+#[test]
+fn spark_dsg_json_loads_in_spark_dsg() {
+    let sg = build(&fixture());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("scene_graph.dsg.json");
+    export::write_spark_dsg(&sg, &path).unwrap();
+    let out = peer("spark_dsg_load.py", &path);
+    let layer = |name: &str, what: &str| out["layers"][name][what].as_u64().unwrap() as usize;
+    assert_eq!(layer("objects", "nodes"), sg.objects.len());
+    assert_eq!(layer("places", "nodes"), sg.places.len());
+    assert_eq!(layer("rooms", "nodes"), sg.regions.len());
+    assert_eq!(layer("places", "edges"), sg.place_edges.len());
+    assert_eq!(layer("objects", "edges"), 0);
+    assert_eq!(layer("rooms", "edges"), 0);
+    let inter = |k: &str| out["interlayer"][k].as_u64().unwrap_or(0) as usize;
+    assert_eq!(inter("2-3"), sg.object_place_edges.len());
+    assert_eq!(inter("3-4"), sg.region_place_edges.len());
+    assert_eq!(
+        out["num_nodes"].as_u64().unwrap() as usize,
+        sg.objects.len() + sg.places.len() + sg.regions.len()
+    );
+    assert_eq!(
+        out["num_edges"].as_u64().unwrap() as usize,
+        sg.place_edges.len() + sg.object_place_edges.len() + sg.region_place_edges.len()
+    );
+    let mut rooms: Vec<&str> = sg.regions.iter().map(|r| r.id.as_str()).collect();
+    rooms.sort_unstable();
+    let got: Vec<&str> = out["rooms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r.as_str().unwrap())
+        .collect();
+    assert_eq!(got, rooms);
+    // Object attributes as spark_dsg parsed them (its boxes are float32: tolerance 1e-5).
+    for o in out["objects"].as_array().unwrap() {
+        let name = o["name"].as_str().unwrap();
+        let ours = sg.objects.iter().find(|x| x.id == name).unwrap();
+        for i in 0..3 {
+            assert!((o["position"][i].as_f64().unwrap() - ours.center[i]).abs() < 1e-5);
+            assert!((o["center"][i].as_f64().unwrap() - ours.center[i]).abs() < 1e-5);
+            assert!((o["dimensions"][i].as_f64().unwrap() - ours.extents[i]).abs() < 1e-5);
+        }
+        assert!(o["bbox_type"].as_str().unwrap().contains("OBB"), "{o}");
+        assert_eq!(o["metadata"]["query"], Value::from(ours.query.clone()));
+    }
+}
+
+#[test]
+fn ply_is_read_by_open3d() {
+    let sg = build(&fixture());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("map.ply");
+    let n = export::write_ply(&sg, &path).unwrap();
+    let object_points: usize = sg.objects.iter().map(|o| o.points.len()).sum();
+    assert_eq!(n, sg.points.len() + object_points);
+    assert!(object_points > 0);
+    let out = peer("open3d_ply.py", &path);
+    assert_eq!(out["count"].as_u64().unwrap() as usize, n);
+    assert!(out["has_colors"].as_bool().unwrap());
+    // Float32 coordinates: tolerance 1e-5 m.
+    for i in 0..3 {
+        assert!((out["first"][i].as_f64().unwrap() - sg.points[0].position[i]).abs() < 1e-5);
+        assert!(
+            (out["first_color"][i].as_f64().unwrap() - f64::from(sg.points[0].color[i])).abs()
+                < 0.5
+        );
+        let last = sg.objects.last().unwrap().points.last().unwrap();
+        assert!((out["last"][i].as_f64().unwrap() - last[i]).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn png_top_down_map_is_non_trivial() {
+    let sg = build(&fixture());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("map.png");
+    let style = TopDownStyle::default();
+    let (w, h) = export::write_png(&sg, &path, &style).unwrap();
+    // To look at it: FOUNDIT_EXPORT_KEEP=DIR keeps a copy.
+    if let Some(keep) = std::env::var_os("FOUNDIT_EXPORT_KEEP") {
+        std::fs::create_dir_all(&keep).unwrap();
+        std::fs::copy(&path, Path::new(&keep).join("fixture_map.png")).unwrap();
+    }
+    // The places' tiles (they cover everything else in this scene) plus 0.5 m margins, at
+    // 0.05 m/px (one pixel of rounding).
+    let span = |i: usize| {
+        let (lo, hi) = sg
+            .places
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p.centre[i]), hi.max(p.centre[i]))
+            });
+        ((hi - lo + sg.tile_size + 2.0 * style.margin_m) / style.metres_per_pixel).round() as u32
+    };
+    assert!(
+        w.abs_diff(span(0)) <= 1 && h.abs_diff(span(1)) <= 1,
+        "{w} x {h}"
+    );
+    assert!(
+        w >= 140 && h >= 100,
+        "{w} x {h}: the 6 x 4 m floor does not fit"
+    );
+
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!((info.width, info.height), (w, h));
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    let texts: Vec<(String, String)> = reader
+        .info()
+        .uncompressed_latin1_text
+        .iter()
+        .map(|t| (t.keyword.clone(), t.text.clone()))
+        .collect();
+    assert!(
+        texts
+            .iter()
+            .any(|(k, v)| k == "foundit:metres_per_pixel" && v == "0.05"),
+        "{texts:?}"
+    );
+    let px = &buf[..info.buffer_size()];
+    let mut colours = std::collections::HashMap::<[u8; 3], usize>::new();
+    for c in px.chunks_exact(3) {
+        *colours.entry([c[0], c[1], c[2]]).or_default() += 1;
+    }
+    assert!(colours.len() >= 6, "only {} colours", colours.len());
+    let count = |c: [u8; 3]| colours.get(&c).copied().unwrap_or(0);
+    // The path (5 px wide over ~6 m) and every region's colour are there, and the background
+    // does not dominate.
+    assert!(
+        count(export::png::PATH_COLOUR) > 200,
+        "path pixels {}",
+        count(export::png::PATH_COLOUR)
+    );
+    assert!(count(export::png::OBJECT_COLOUR) > 50);
+    assert!(count(export::png::TRAJECTORY_COLOUR) > 20);
+    for i in 0..3 {
+        assert!(
+            count(export::palette(i)) > 100,
+            "region colour {i}: {}",
+            count(export::palette(i))
+        );
+    }
+    assert!(count(export::png::BACKGROUND) < (w * h) as usize / 2);
+    // The path's start tile is red at the expected pixel (fixed scale).
+    let f = export::png::frame(&sg, &style).unwrap();
+    let (x, y) = f.pixel(&sg.paths[0].points[0]);
+    let i = 3 * (y as usize * w as usize + x as usize);
+    assert_eq!([px[i], px[i + 1], px[i + 2]], export::png::PATH_COLOUR);
+    // A scale that would make a huge image is refused.
+    let tiny = TopDownStyle {
+        metres_per_pixel: 1e-4,
+        ..style
+    };
+    assert!(matches!(
+        export::write_png(&sg, &dir.path().join("huge.png"), &tiny),
+        Err(ExportError::ImageTooLarge { .. })
+    ));
+}
+
+#[test]
+fn export_dispatches_by_format() {
+    let sg = build(&fixture());
+    let dir = tempfile::tempdir().unwrap();
+    for f in export::Format::ALL {
+        assert_eq!(f.name().parse::<export::Format>().unwrap(), f);
+        let path = dir.path().join(f.default_file_name());
+        let r = export::export(&sg, f, &path);
+        if f.available() {
+            let s = r.unwrap();
+            assert!(path.exists());
+            assert_eq!(s.counts["places"], sg.places.len());
+        } else {
+            assert!(matches!(r, Err(ExportError::FeatureDisabled { .. })));
+        }
+    }
+    assert!("obj".parse::<export::Format>().is_err());
+}
+
+#[cfg(feature = "rerun")]
+#[test]
+fn rrd_reads_back_in_rerun_sdk() {
+    let sg = build(&fixture());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("map.rrd");
+    export::write_rrd(&sg, &path).unwrap();
+    let out = peer("rerun_rrd.py", &path);
+    assert_eq!(out["version"], "0.36.3");
+    assert_eq!(out["application_ids"][0], export::rrd::APPLICATION_ID);
+    let entities = out["entities"].as_object().unwrap();
+    for e in export::rrd::entity_paths(&sg) {
+        let key = format!("/{e}");
+        assert!(
+            entities.contains_key(&key),
+            "{key} missing from {:?}",
+            entities.keys()
+        );
+        assert!(entities[&key]["static"].as_bool().unwrap());
+    }
+    let cols = |e: &str, c: &str| entities[e]["columns"][c].as_u64().unwrap_or(0) as usize;
+    assert_eq!(cols("/world/places", "Points3D:positions"), sg.places.len());
+    assert_eq!(
+        cols("/world/places/edges", "LineStrips3D:strips"),
+        sg.place_edges.len()
+    );
+    assert_eq!(cols("/world/objects", "Boxes3D:centers"), sg.objects.len());
+    assert_eq!(
+        cols("/world/regions", "Points3D:positions"),
+        sg.regions.len()
+    );
+    assert_eq!(cols("/world/map", "Points3D:positions"), sg.points.len());
+    assert_eq!(cols("/world/trajectory", "LineStrips3D:strips"), 1);
+    assert_eq!(cols("/world/paths", "LineStrips3D:strips"), sg.paths.len());
+    assert_eq!(
+        cols("/world/regions/places", "LineStrips3D:strips"),
+        sg.region_place_edges.len()
+    );
+}
