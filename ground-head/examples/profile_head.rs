@@ -37,8 +37,10 @@ fn main() {
     )
     .unwrap();
     let x2 = tokens.reshape((17 * 777, 2048)).unwrap();
-    let w = Tensor::randn(0f32, 1.0, (2048, 64), &Device::Cpu).unwrap();
-    time("proj matmul", || x2.matmul(&w).unwrap());
+    let w = Tensor::randn(0f32, 1.0, (2048, config.hidden[0]), &Device::Cpu).unwrap();
+    time(&format!("proj matmul 2048->{}", config.hidden[0]), || {
+        x2.matmul(&w).unwrap()
+    });
     time("forward native", || {
         head.forward_inference(&tokens).unwrap()
     });

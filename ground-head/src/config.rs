@@ -43,12 +43,13 @@ pub struct HeadConfig {
 }
 
 impl Default for HeadConfig {
-    /// VGGT-sized default: C = 2048, 518x294 images (a 37x21 patch grid of 14 px), widths 64 -> 32 -> 16
-    /// (two 2x stages, native output 148x84). Sized so that 17 frames run in well under 50 ms on two cores.
+    /// VGGT-sized default: C = 2048, 518x294 images (a 37x21 patch grid of 14 px), widths 32 -> 16 -> 16
+    /// (two 2x stages, native output 148x84). The 1x1 projection of 17 x 777 tokens dominates inference
+    /// (`2 * 13209 * 2048 * h0` flops), so `h0 = 32` rather than 64 halves the cost; see the crate docs.
     fn default() -> Self {
         Self {
             in_channels: 2048,
-            hidden: vec![64, 32, 16],
+            hidden: vec![32, 16, 16],
             upsample: UpsampleMode::Bilinear,
             patch_size: 14,
             image_height: 294,

@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::{HeadConfig, UpsampleMode};
 use crate::error::{GroundHeadError, Result};
+use crate::infer;
 
 /// Metadata key under which the JSON [`HeadConfig`] is stored in a weights file.
 pub const CONFIG_METADATA_KEY: &str = "ground_head.config";
@@ -150,10 +151,49 @@ impl GroundHead {
         self.forward_with(tokens, &params)
     }
 
-    /// Same as [`Self::forward`] without building the autodiff graph (inference).
+    /// Same network as [`Self::forward`], for inference: no autodiff graph, and a separate
+    /// implementation ([`crate::infer`] docs: GEMMs on candle, convolutions as output shifts, plain
+    /// loops for the rest) that agrees with `forward` to float rounding (tested).
     pub fn forward_inference(&self, tokens: &Tensor) -> Result<Tensor> {
-        let params: Vec<Tensor> = self.vars.iter().map(|v| v.as_tensor().detach()).collect();
-        self.forward_with(tokens, &params)
+        let m = self.infer_native(tokens)?;
+        Ok(Tensor::from_vec(m.data, (m.b, 1, m.h, m.w), &Device::Cpu)?)
+    }
+
+    fn infer_native(&self, tokens: &Tensor) -> Result<infer::Map> {
+        let b = self.check_tokens(tokens)?;
+        let c = &self.config;
+        let (gh, gw) = (c.grid_height(), c.grid_width());
+        let hw = gh * gw;
+        let x = if c.special_tokens > 0 {
+            tokens.narrow(1, c.special_tokens, hw)?
+        } else {
+            tokens.clone()
+        };
+        let x = x.contiguous()?.reshape((b * hw, c.in_channels))?;
+        let p: Vec<Tensor> = self.vars.iter().map(|v| v.as_tensor().detach()).collect();
+        let vec = |t: &Tensor| -> Result<Vec<f32>> { Ok(t.flatten_all()?.to_vec1()?) };
+        let data = infer::dense_relu(&x, &p[0], &vec(&p[1])?)?;
+        let mut m = infer::Map {
+            b,
+            h: gh,
+            w: gw,
+            c: c.hidden[0],
+            data,
+        };
+        let stages = c.stages();
+        for i in 0..stages {
+            m = infer::conv3x3_relu(&m, &vec(&p[2 + 2 * i])?, &vec(&p[3 + 2 * i])?);
+            if i + 1 < stages {
+                m = infer::upsample2x(&m, c.upsample);
+            }
+        }
+        let n = p.len();
+        let bias = vec(&p[n - 1])?.first().copied().unwrap_or(0.0);
+        let mut logits = infer::logits(&m, &vec(&p[n - 2])?, bias);
+        if stages > 0 {
+            logits = infer::upsample2x(&logits, c.upsample);
+        }
+        Ok(logits)
     }
 
     fn forward_with(&self, tokens: &Tensor, p: &[Tensor]) -> Result<Tensor> {
@@ -199,12 +239,15 @@ impl GroundHead {
     /// Ground logits at image resolution, `[B, 1, image_height, image_width]` (bilinear resize of the native
     /// logits, `align_corners = false`). No autodiff graph. Accepts any batch size (17 frames in the paper).
     pub fn predict_logits(&self, tokens: &Tensor) -> Result<Tensor> {
-        let native = self.forward_inference(tokens)?;
+        let native = self.infer_native(tokens)?;
         let c = &self.config;
-        if native.dim(2)? == c.image_height && native.dim(3)? == c.image_width {
-            return Ok(native);
-        }
-        Ok(native.upsample_bilinear2d(c.image_height, c.image_width, false)?)
+        let (h, w) = (c.image_height, c.image_width);
+        let data = if native.h == h && native.w == w {
+            native.data
+        } else {
+            infer::resize_bilinear(&native, h, w)
+        };
+        Ok(Tensor::from_vec(data, (native.b, 1, h, w), &Device::Cpu)?)
     }
 
     /// Ground masks at image resolution (`logit > 0`, i.e. probability > 0.5), one per frame, row-major.

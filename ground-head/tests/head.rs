@@ -287,3 +287,60 @@ fn training_is_deterministic_and_learns_a_planted_signal() {
         a.history
     );
 }
+
+#[test]
+fn inference_path_matches_the_training_graph() {
+    for (upsample, hidden, special) in [
+        (UpsampleMode::Bilinear, vec![16, 8, 8], 1),
+        (UpsampleMode::Nearest, vec![16, 8, 8], 0),
+        (UpsampleMode::Bilinear, vec![12], 0),
+        (UpsampleMode::Bilinear, vec![8, 6, 4, 4], 2),
+    ] {
+        let config = HeadConfig {
+            upsample,
+            hidden,
+            special_tokens: special,
+            ..small_config()
+        };
+        let head = GroundHead::new(config.clone(), 11).unwrap();
+        // non-zero biases, so that every term of the inference path is exercised
+        for v in head.vars() {
+            let t = v.as_tensor();
+            if t.rank() == 1 {
+                v.set(&(t.ones_like().unwrap() * 0.05).unwrap()).unwrap();
+            }
+        }
+        let mut seed = 5u64;
+        let samples: Vec<Sample> = (0..3).map(|_| planted_sample(&config, &mut seed)).collect();
+        let x = batch(&config, &samples);
+        let graph = head.forward(&x).unwrap().detach();
+        let fast = head.forward_inference(&x).unwrap();
+        assert_eq!(graph.dims(), fast.dims());
+        let d = (&graph - &fast)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d < 1e-4, "{upsample:?}: native max |diff| {d}");
+        let want = graph
+            .upsample_bilinear2d(config.image_height, config.image_width, false)
+            .unwrap();
+        let got = head.predict_logits(&x).unwrap();
+        let d = (&want - &got)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d < 1e-4, "{upsample:?}: image-resolution max |diff| {d}");
+    }
+}
