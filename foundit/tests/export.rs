@@ -576,3 +576,213 @@ fn rrd_reads_back_in_rerun_sdk() {
         sg.region_place_edges.len()
     );
 }
+
+#[test]
+fn store_gives_trajectory_and_sparse_map() {
+    use memory::{FloatImage, Intrinsics, KeyframeStore, NewKeyframe, PixelCentre, RgbImage};
+    let dir = tempfile::tempdir().unwrap();
+    let mut store = KeyframeStore::create(dir.path().join("keyframes"), 4).unwrap();
+    let (w, h) = (8u32, 6u32);
+    let k = Intrinsics {
+        fx: 4.0,
+        fy: 4.0,
+        cx: 4.0,
+        cy: 3.0,
+        width: w,
+        height: h,
+        pixel_centre: PixelCentre::Integer,
+    };
+    for i in 0..2u32 {
+        let mut m = Matrix4::identity();
+        m[(0, 3)] = f64::from(i);
+        let image: Vec<u8> = (0..w * h).flat_map(|p| [p as u8, i as u8, 7]).collect();
+        // The last row has no depth.
+        let depth: Vec<f32> = (0..w * h)
+            .map(|p| if p / w == h - 1 { f32::NAN } else { 2.0 })
+            .collect();
+        store
+            .insert(NewKeyframe {
+                image: RgbImage::new(w, h, image).unwrap(),
+                depth: FloatImage::new(w, h, depth).unwrap(),
+                confidence: None,
+                intrinsics: k,
+                node: u64::from(i),
+                node_from_camera: m,
+                confidence_threshold: None,
+                embedding: vec![1.0, 0.0, 0.0, 0.0],
+            })
+            .unwrap();
+    }
+    // Node 1 has no pose yet: only keyframe 0 counts.
+    store
+        .set_world_from_nodes(&[(0, Matrix4::identity())])
+        .unwrap();
+    assert_eq!(export::trajectory_from_store(&store).unwrap().len(), 1);
+    assert_eq!(
+        export::sparse_map_from_store(&store, 2, usize::MAX)
+            .unwrap()
+            .len(),
+        12
+    );
+    store
+        .set_world_from_nodes(&[(1, Matrix4::identity())])
+        .unwrap();
+    let t = export::trajectory_from_store(&store).unwrap();
+    assert_eq!(t.len(), 2);
+    assert_eq!(t[1].keyframe, 1);
+    assert!((t[1].position[0] - 1.0).abs() < 1e-12 && t[1].position[1].abs() < 1e-12);
+    // Stride 2: 4 x 3 grid pixels per keyframe, the row v = 4 valid, v = 5 not on the grid.
+    let pts = export::sparse_map_from_store(&store, 2, usize::MAX).unwrap();
+    assert_eq!(pts.len(), 2 * 4 * 3);
+    // Pixel (0, 0) of keyframe 1 at depth 2: X = (0 - 4) 2 / 4 = -2 (+1 for the node), Y = -1.5.
+    let p = pts[12];
+    assert!((p.position[0] + 1.0).abs() < 1e-9, "{p:?}");
+    assert!((p.position[1] + 1.5).abs() < 1e-9 && (p.position[2] - 2.0).abs() < 1e-9);
+    assert_eq!(p.color, [0, 1, 7]);
+    // Subsampling keeps at most the requested count.
+    assert!(export::sparse_map_from_store(&store, 1, 10).unwrap().len() <= 10);
+    // The points go through the PLY.
+    let sg = SceneGraph::empty(0.5).with_points(pts.iter().copied());
+    let path = dir.path().join("map.ply");
+    assert_eq!(export::write_ply(&sg, &path).unwrap(), 24);
+    assert_eq!(peer("open3d_ply.py", &path)["count"], 24);
+}
+
+/// A real map: the first 240 frames of the simulated apartment through the pipeline (GFM oracle,
+/// hashing label embedder), four object queries, one region query and one path; every export is
+/// built with `from_mapper` and read back by its peer.
+#[test]
+fn sim_map_exports_load_in_the_peers() {
+    use foundit::sim_source::{PoseBook, SimRun, SimSegmenter, SimTextEncoder};
+    use foundit::{Anchoring, Config, Mapper};
+    use memory::TextEncoder;
+    use sim::{
+        EncoderOracle, EncoderOracleParams, GfmOracle, GfmParams, HashingEmbedder, Intrinsics,
+        LabelEmbedder, SegmenterOracle, SegmenterParams, TrajectoryParams, World, WorldParams,
+    };
+
+    let world = World::generate(&WorldParams::default()).unwrap();
+    let traj = TrajectoryParams::default();
+    let all = world.trajectory(&traj).unwrap();
+    let poses = &all[..240.min(all.len())];
+    let k = Intrinsics::default();
+    let labels = HashingEmbedder::new(HashingEmbedder::DEFAULT_DIM).unwrap();
+    let gfm = GfmOracle::new(GfmParams::default()).unwrap();
+    let encoder = EncoderOracle::new(labels.clone(), EncoderOracleParams::default());
+    let mut config = Config::default();
+    config.mapping.camera_height_m = traj.camera_height;
+    let dir = tempfile::tempdir().unwrap();
+    let mut mapper = Mapper::create(
+        config.clone(),
+        Anchoring::Projective,
+        &dir.path().join("map"),
+        labels.dim(),
+    )
+    .unwrap();
+    let book = PoseBook::default();
+    let run = SimRun {
+        world: &world,
+        intrinsics: k,
+        poses,
+        gfm: Some(&gfm),
+        encoder: &encoder,
+        pose_book: book.clone(),
+    };
+    run.run(&mut mapper, |_, _| {}).unwrap();
+    let text = SimTextEncoder(&encoder);
+    let seg = SimSegmenter {
+        world: &world,
+        intrinsics: k,
+        oracle: SegmenterOracle::new(labels.clone(), SegmenterParams::default()),
+        poses: book,
+    };
+    // Four object classes of the world (the first four labels; some may be outside the first 240
+    // frames) and one room kind.
+    let mut classes: Vec<String> = Vec::new();
+    for o in world.objects() {
+        if !classes.contains(&o.label) {
+            classes.push(o.label.clone());
+        }
+    }
+    let mut found = 0;
+    for q in classes.iter().take(4) {
+        found += mapper
+            .query_objects(q, &text, &seg)
+            .unwrap()
+            .result
+            .instances()
+            .len();
+    }
+    let stats = mapper.place_stats().unwrap();
+    let room = world.rooms()[0].kind.label().to_string();
+    let regs = mapper
+        .query_regions(&stats, &text.encode_text(&room).unwrap())
+        .unwrap();
+    let ks = mapper.keyframes();
+    let (a, b) = (
+        mapper.camera_centre(&ks[0]).unwrap(),
+        mapper.camera_centre(&ks[ks.len() - 1]).unwrap(),
+    );
+    let mut sg = export::from_mapper(
+        &mapper,
+        region_parts(&room, &regs),
+        &ExportOptions::default(),
+    )
+    .unwrap()
+    .with_points(export::sparse_map_from_store(mapper.memory().store(), 16, 20_000).unwrap());
+    if let Route::Found(p) = mapper.plan(&a, &b) {
+        sg.add_path("first -> last keyframe", &p).unwrap();
+    }
+
+    assert_eq!(sg.places.len(), mapper.places().len());
+    assert!(sg.places.len() > 20, "{} places", sg.places.len());
+    assert_eq!(sg.objects.len(), found);
+    assert!(found > 0, "no objects found for {classes:?}");
+    assert_eq!(sg.regions.len(), regs.len());
+    assert_eq!(sg.trajectory.len(), ks.len());
+    assert!(!sg.points.is_empty() && sg.points.len() <= 20_000);
+    // Objects stand on (or above) mapped floor: most get a place.
+    assert!(
+        2 * sg.object_place_edges.len() >= sg.objects.len(),
+        "{} of {} objects have a place",
+        sg.object_place_edges.len(),
+        sg.objects.len()
+    );
+
+    let out = dir.path().join("exports");
+    let dsg = out.join("scene_graph.dsg.json");
+    export::write_spark_dsg(&sg, &dsg).unwrap();
+    let got = peer("spark_dsg_load.py", &dsg);
+    assert_eq!(got["layers"]["objects"]["nodes"], sg.objects.len());
+    assert_eq!(got["layers"]["places"]["nodes"], sg.places.len());
+    assert_eq!(got["layers"]["rooms"]["nodes"], sg.regions.len());
+    assert_eq!(got["layers"]["places"]["edges"], sg.place_edges.len());
+    assert_eq!(
+        got["num_edges"],
+        sg.place_edges.len() + sg.object_place_edges.len() + sg.region_place_edges.len()
+    );
+    let json = out.join("scene_graph.json");
+    export::write_json(&sg, &json).unwrap();
+    assert_eq!(export::read_json(&json).unwrap(), sg);
+    let ply = out.join("map.ply");
+    let n = export::write_ply(&sg, &ply).unwrap();
+    assert_eq!(peer("open3d_ply.py", &ply)["count"], n);
+    let (w, h) = export::write_png(&sg, &out.join("map.png"), &TopDownStyle::default()).unwrap();
+    assert!(w > 50 && h > 50, "{w} x {h}");
+    if let Some(keep) = std::env::var_os("FOUNDIT_EXPORT_KEEP") {
+        std::fs::create_dir_all(&keep).unwrap();
+        std::fs::copy(out.join("map.png"), Path::new(&keep).join("sim_map.png")).unwrap();
+    }
+    #[cfg(feature = "rerun")]
+    {
+        let rrd = out.join("map.rrd");
+        export::write_rrd(&sg, &rrd).unwrap();
+        let got = peer("rerun_rrd.py", &rrd);
+        for e in export::rrd::entity_paths(&sg) {
+            assert!(
+                got["entities"].get(format!("/{e}")).is_some(),
+                "{e} missing"
+            );
+        }
+    }
+}

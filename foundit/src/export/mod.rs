@@ -16,7 +16,7 @@
 //!   whose height `h = p . up` lies in `[h_obj - max_drop, h_obj + tolerance]` of the object's centre
 //!   height, the one with the smallest horizontal distance `|(p - c) - ((p - c) . up) up|`, if that
 //!   is at most [`ExportOptions::object_place_radius`] (objects on furniture have no place under them,
-//!   so the radius reaches the surrounding floor);
+//!   and the floor along walls is often unmapped, so the radius reaches the surrounding floor);
 //! - the keyframe **trajectory**, an optional sparse coloured map (**points**) and planned **paths**.
 //!
 //! Every file is written atomically (temporary file in the same folder, fsync, rename).
@@ -316,8 +316,10 @@ pub struct ExportOptions {
     /// Points kept per object (evenly subsampled); 0 keeps none. Default 500: enough to see the
     /// object in a viewer, small next to the map.
     pub max_object_points: usize,
-    /// Largest horizontal distance (m) of an object's place. Default 1.5 tile diagonals of 0.5 m
-    /// tiles (1.06 m), the radius the agent uses for "in the region" (crate::scene).
+    /// Largest horizontal distance (m) of an object's place. Default 3 m, about half a room: on
+    /// real maps the floor next to furniture and walls is often unmapped (tiles under overhangs are
+    /// pruned, far floor is below the confidence cut), so objects commonly sit 1.5 to 2.5 m from the
+    /// nearest place (measured on the simulated apartment); the edge keeps the distance.
     pub object_place_radius: f64,
     /// A place may lie this far below the object's centre (m). Default 2.5 m: the top of a tall
     /// cupboard above its floor, below the next storey's floor.
@@ -333,7 +335,7 @@ impl Default for ExportOptions {
     fn default() -> Self {
         Self {
             max_object_points: 500,
-            object_place_radius: 1.5 * 0.5 * std::f64::consts::SQRT_2,
+            object_place_radius: 3.0,
             object_place_max_drop: 2.5,
             object_place_tolerance: 0.3,
             up: Vector3::z(),
@@ -438,10 +440,10 @@ impl SceneGraph {
     /// # Errors
     /// [`ExportError::UnknownPlace`] when a region names a node that is not in the graph,
     /// [`ExportError::Invalid`] for non-finite coordinates or a zero `up`.
-    pub fn from_parts<'a>(
+    pub fn from_parts<'o, 'r>(
         places: &PlacesLayer,
-        objects: impl IntoIterator<Item = ObjectPart<'a>>,
-        regions: impl IntoIterator<Item = RegionPart<'a>>,
+        objects: impl IntoIterator<Item = ObjectPart<'o>>,
+        regions: impl IntoIterator<Item = RegionPart<'r>>,
         trajectory: impl IntoIterator<Item = TrajectoryPoint>,
         options: &ExportOptions,
     ) -> Result<Self> {
@@ -707,6 +709,37 @@ impl SceneGraph {
     }
 }
 
+/// The scene graph of a map in one call: the places of `mapper`, the objects of every query cached
+/// in its object memory (the task-driven object layer: what was asked so far), the given regions
+/// (region queries need a text encoder and the per-place statistics, so the caller runs them, e.g.
+/// with [`crate::Mapper::query_regions`], and passes them with [`region_parts`]), and the estimated
+/// keyframe camera centres. Add the sparse map ([`sparse_map_from_store`] on
+/// `mapper.memory().store()`) and paths afterwards.
+///
+/// # Errors
+/// As [`SceneGraph::from_parts`].
+pub fn from_mapper<'a>(
+    mapper: &crate::Mapper,
+    regions: impl IntoIterator<Item = RegionPart<'a>>,
+    options: &ExportOptions,
+) -> Result<SceneGraph> {
+    let memory = mapper.memory();
+    let outcomes: Vec<memory::QueryOutcome> = memory
+        .cached_queries()
+        .filter_map(|q| memory.cached(q))
+        .collect();
+    let objects = outcomes
+        .iter()
+        .flat_map(|o| object_parts(&o.query, o.result.instances()));
+    let trajectory = mapper.keyframes().iter().filter_map(|k| {
+        mapper.camera_centre(k).map(|c| TrajectoryPoint {
+            keyframe: k.memory_id,
+            position: arr(&c),
+        })
+    });
+    SceneGraph::from_parts(mapper.places(), objects, regions, trajectory, options)
+}
+
 /// Object -> place edges (see the module doc).
 fn object_place_edges(
     objects: &[ObjectNode],
@@ -744,15 +777,29 @@ fn object_place_edges(
     out
 }
 
+/// `world_from_camera` of a keyframe, `None` while its node has no pose yet.
+fn posed(
+    store: &memory::KeyframeStore,
+    id: memory::KeyframeId,
+) -> Result<Option<nalgebra::Matrix4<f64>>> {
+    match store.world_from_camera(id) {
+        Ok(m) => Ok(Some(m)),
+        Err(memory::MemoryError::UnknownNode(_)) => Ok(None),
+        Err(e) => Err(e.into()),
+    }
+}
+
 /// Keyframe camera centres from the keyframe store (`world_from_camera` applied to the origin),
-/// in id order; keyframes whose centre is at infinity are skipped.
+/// in id order; keyframes whose node has no pose yet or whose centre is at infinity are skipped.
 ///
 /// # Errors
 /// [`ExportError::Memory`] when the store fails.
 pub fn trajectory_from_store(store: &memory::KeyframeStore) -> Result<Vec<TrajectoryPoint>> {
     let mut out = Vec::with_capacity(store.len());
     for k in store.keyframes() {
-        let m = store.world_from_camera(k.id)?;
+        let Some(m) = posed(store, k.id)? else {
+            continue;
+        };
         if let Some(c) = crate::geometry::transform(&m, &Point3::origin()) {
             out.push(TrajectoryPoint {
                 keyframe: k.id,
@@ -765,7 +812,8 @@ pub fn trajectory_from_store(store: &memory::KeyframeStore) -> Result<Vec<Trajec
 
 /// A sparse coloured map from the keyframe store: every keyframe's pixels on a `stride` grid whose
 /// depth is valid (and confidence at least the keyframe's threshold, when stored), back-projected
-/// through the keyframe's current `world_from_camera` and coloured by its image; evenly subsampled
+/// through the keyframe's current `world_from_camera` (keyframes of unposed nodes are skipped)
+/// and coloured by its image; evenly subsampled
 /// to at most `max_points`. Reads every keyframe's image and depth from disk.
 ///
 /// # Errors
@@ -778,7 +826,9 @@ pub fn sparse_map_from_store(
     let stride = stride.max(1);
     let mut out = Vec::new();
     for k in store.keyframes() {
-        let m = store.world_from_camera(k.id)?;
+        let Some(m) = posed(store, k.id)? else {
+            continue;
+        };
         let image = store.load_image(k.id)?;
         let depth = store.load_depth(k.id)?;
         let conf = store.load_confidence(k.id)?;
@@ -821,7 +871,7 @@ pub enum Format {
     Json,
     /// Spark-DSG JSON ([`write_spark_dsg`]).
     SparkDsg,
-    /// rerun recording ([`write_rrd`], feature `rerun`).
+    /// rerun recording (`write_rrd`, feature `rerun`).
     Rrd,
     /// PLY point cloud ([`write_ply`]).
     Ply,
