@@ -536,3 +536,90 @@ pub fn read_depth(path: &Path, scale: f64) -> Result<(u32, u32, Vec<f32>)> {
         .collect();
     Ok((info.width, info.height, depth))
 }
+
+/// Writes a 16-bit grayscale PNG (e.g. TUM depth, 5000 units per metre) atomically.
+pub fn write_depth_png16(path: &Path, width: u32, height: u32, values: &[u16]) -> Result<()> {
+    let fmt = |reason: String| DatasetError::Format {
+        path: path.to_path_buf(),
+        reason,
+    };
+    if values.len() != (width as usize) * (height as usize) {
+        return Err(fmt(format!(
+            "{} values for a {width}x{height} image",
+            values.len()
+        )));
+    }
+    let mut bytes = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut bytes, width, height);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Sixteen);
+        let mut w = enc.write_header().map_err(|e| fmt(e.to_string()))?;
+        let data: Vec<u8> = values.iter().flat_map(|v| v.to_be_bytes()).collect();
+        w.write_image_data(&data).map_err(|e| fmt(e.to_string()))?;
+    }
+    crate::io::write_atomic(path, &bytes).map_err(|source| DatasetError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// A dataset as a [`crate::source::FrameSource`]: frame `i` is `frames[i]` with its RGB image, its
+/// depth in metres (when the dataset has depth) and its pose.
+pub struct DatasetFrames {
+    /// The dataset.
+    pub dataset: Dataset,
+}
+
+impl crate::source::FrameSource for DatasetFrames {
+    fn len_hint(&self) -> Option<usize> {
+        Some(self.dataset.frames.len())
+    }
+
+    fn frame(
+        &mut self,
+        index: usize,
+    ) -> crate::pipeline::Result<Option<crate::source::SourceFrame>> {
+        let Some(f) = self.dataset.frames.get(index) else {
+            return Ok(None);
+        };
+        let rgb = read_rgb(&f.rgb_path)?;
+        let depth = match &f.depth_path {
+            Some(p) => {
+                let (w, h, d) = read_depth(p, self.dataset.depth_scale)?;
+                if (w, h) != (rgb.width, rgb.height) {
+                    return Err(DatasetError::Format {
+                        path: p.clone(),
+                        reason: format!(
+                            "depth is {w}x{h}, its RGB image {}x{}",
+                            rgb.width, rgb.height
+                        ),
+                    }
+                    .into());
+                }
+                Some(d)
+            }
+            None => None,
+        };
+        if let Some(k) = &self.dataset.intrinsics
+            && (k.width, k.height) != (rgb.width, rgb.height)
+        {
+            return Err(DatasetError::Format {
+                path: f.rgb_path.clone(),
+                reason: format!(
+                    "image is {}x{}, the intrinsics say {}x{}",
+                    rgb.width, rgb.height, k.width, k.height
+                ),
+            }
+            .into());
+        }
+        Ok(Some(crate::source::SourceFrame {
+            index,
+            rgb: memory::RgbImage::new(rgb.width, rgb.height, rgb.data)?,
+            depth,
+            world_from_camera: f.world_from_camera,
+            intrinsics: self.dataset.intrinsics,
+            sim: None,
+        }))
+    }
+}

@@ -185,6 +185,8 @@ fn mean_timing(t: &[SubmapTiming]) -> SubmapTiming {
         geometric_mapping: t.iter().map(|x| x.geometric_mapping).sum::<f64>() / n,
         object_memory: t.iter().map(|x| x.object_memory).sum::<f64>() / n,
         places_regions: t.iter().map(|x| x.places_regions).sum::<f64>() / n,
+        encoder: t.iter().map(|x| x.encoder).sum::<f64>() / n,
+        persist: t.iter().map(|x| x.persist).sum::<f64>() / n,
     }
 }
 
@@ -251,12 +253,12 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         world: &world,
         intrinsics,
         poses: &poses,
-        gfm: &gfm,
+        gfm: Some(&gfm),
         encoder: &encoder,
         pose_book: pose_book.clone(),
     };
     let mut last = 0usize;
-    let stats = run.run(&mut mapper, &config, |i, n| {
+    let stats = run.run(&mut mapper, |i, n| {
         if i * 10 / n.max(1) != last * 10 / n.max(1) || i == n {
             log(&format!("mapping: frame {i}/{n}"));
         }
@@ -270,21 +272,7 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
     ));
 
     // Alignment of the map to the ground truth (ATE).
-    let (mut est, mut gt) = (Vec::new(), Vec::new());
-    for k in mapper.keyframes() {
-        if let (Some(c), Some(p)) = (mapper.camera_centre(k), k.gt_pose) {
-            est.push(c);
-            gt.push(Point3::new(p[0], p[1], p[2]));
-        }
-    }
-    let align = umeyama(&est, &gt, true)
-        .ok_or_else(|| PipelineError::Input("too few keyframes to align the map".into()))?;
-    let moved: Vec<Point3<f64>> = est.iter().map(|p| align.apply(p)).collect();
-    let trajectory = TrajectoryReport {
-        ate_rmse_m: rmse(&moved, &gt),
-        alignment_scale: align.scale,
-        keyframes: est.len(),
-    };
+    let (align, trajectory) = trajectory_alignment(&mapper)?;
 
     // Objects.
     let text = SimTextEncoder(&encoder);
@@ -490,62 +478,19 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
 
     // Sequential task grounding with the offline baseline agent (SG3D s-acc / t-acc).
     let tasks = crate::sim_tasks::sim_tasks(&world, "apartment");
-    let gt_objects: Vec<(String, u32, Point3<f64>)> = world
-        .objects()
-        .iter()
-        .map(|o| (o.label.clone(), o.id.0, o.obb.center))
-        .collect();
     let n_places = mapper.places().len();
     let n_edges = mapper.places().graph().edge_count();
     let timing = mean_timing(mapper.timings());
-    let agent = {
-        let mut scene = crate::scene::MapScene::new(&mut mapper, &text, &segmenter)?;
-        let mut predictions = Vec::new();
-        let (mut absent_steps, mut absent_none) = (0usize, 0usize);
-        for (k, t) in tasks.iter().enumerate() {
-            let outcome = agent::BaselineAgent.run(&t.to_task(format!("task-{k}")), &mut scene);
-            let save = opts.out.join(format!("agent/task-{k}.json"));
-            if let Some(dir) = save.parent() {
-                std::fs::create_dir_all(dir).map_err(io(dir))?;
-            }
-            outcome
-                .save(&save)
-                .map_err(|e| PipelineError::Input(e.to_string()))?;
-            let mut answers = Vec::new();
-            for (step, a) in t.action_steps.iter().zip(&outcome.answers) {
-                // An answer is the instance of its label nearest to the (aligned) box centre.
-                let gt_id = a
-                    .as_ref()
-                    .and_then(|id| outcome.graph.objects.get(id))
-                    .and_then(|o| {
-                        let c = align.apply(&Point3::from(o.center));
-                        gt_objects
-                            .iter()
-                            .filter(|(label, _, _)| *label == o.label)
-                            .map(|(_, id, p)| (id, (p - c).norm()))
-                            .filter(|(_, d)| *d < 1.0)
-                            .min_by(|a, b| a.1.total_cmp(&b.1))
-                            .map(|(id, _)| id.to_string())
-                    });
-                if step.target_id.is_none() {
-                    absent_steps += 1;
-                    absent_none += usize::from(a.is_none());
-                }
-                answers.push(gt_id);
-            }
-            predictions.push(answers);
-        }
-        let s = agent::evaluate(&tasks, &predictions)
-            .map_err(|e| PipelineError::Input(e.to_string()))?;
-        AgentReport {
-            s_acc: s.s_acc,
-            t_acc: s.t_acc,
-            tasks: s.tasks,
-            steps: s.steps,
-            absent_answered_none: absent_none,
-            absent_steps,
-        }
-    };
+    let agent = ground_tasks(
+        &mut mapper,
+        &text,
+        &segmenter,
+        &world,
+        &align,
+        &tasks,
+        &mut |t, scene| agent::BaselineAgent.run(t, scene),
+        &opts.out.join("agent"),
+    )?;
     let tasks_path = opts.out.join("sg3d_tasks.json");
     agent::sg3d::write_sg3d(&tasks_path, &tasks)
         .map_err(|e| PipelineError::Input(e.to_string()))?;
@@ -576,4 +521,95 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         serde_json::to_string_pretty(&metrics).map_err(|e| PipelineError::Input(e.to_string()))?;
     crate::io::write_atomic(&path, text.as_bytes()).map_err(io(&path))?;
     Ok(metrics)
+}
+
+/// Runs an agent on sequential tasks over the map and scores it (SG3D s-acc / t-acc) against the
+/// simulated world: an answer counts when it is the instance of the step's label nearest (within
+/// 1 m) to the answered box centre, after mapping the box into the world with `align`. Each
+/// task's outcome (transcript and scene graph) is saved as `out/task-K.json`.
+#[allow(clippy::too_many_arguments)]
+pub fn ground_tasks<T: memory::TextEncoder, S: memory::Segmenter>(
+    mapper: &mut Mapper,
+    text: T,
+    segmenter: S,
+    world: &World,
+    align: &Similarity,
+    tasks: &[agent::sg3d::Sg3dTask],
+    run: &mut dyn FnMut(&agent::Task, &mut dyn agent::scene::SceneGraph) -> agent::TaskOutcome,
+    out: &Path,
+) -> Result<AgentReport> {
+    let io = |path: &Path| {
+        let path = path.display().to_string();
+        move |source| PipelineError::Io { path, source }
+    };
+    let gt_objects: Vec<(String, u32, Point3<f64>)> = world
+        .objects()
+        .iter()
+        .map(|o| (o.label.clone(), o.id.0, o.obb.center))
+        .collect();
+    let mut scene = crate::scene::MapScene::new(mapper, text, segmenter)?;
+    let mut predictions = Vec::new();
+    let (mut absent_steps, mut absent_none) = (0usize, 0usize);
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    for (k, t) in tasks.iter().enumerate() {
+        let outcome = run(&t.to_task(format!("task-{k}")), &mut scene);
+        let save = out.join(format!("task-{k}.json"));
+        outcome
+            .save(&save)
+            .map_err(|e| PipelineError::Input(e.to_string()))?;
+        let mut answers = Vec::new();
+        for (step, a) in t.action_steps.iter().zip(&outcome.answers) {
+            // An answer is the instance of its label nearest to the (aligned) box centre.
+            let gt_id = a
+                .as_ref()
+                .and_then(|id| outcome.graph.objects.get(id))
+                .and_then(|o| {
+                    let c = align.apply(&Point3::from(o.center));
+                    gt_objects
+                        .iter()
+                        .filter(|(label, _, _)| *label == o.label)
+                        .map(|(_, id, p)| (id, (p - c).norm()))
+                        .filter(|(_, d)| *d < 1.0)
+                        .min_by(|a, b| a.1.total_cmp(&b.1))
+                        .map(|(id, _)| id.to_string())
+                });
+            if step.target_id.is_none() {
+                absent_steps += 1;
+                absent_none += usize::from(a.is_none());
+            }
+            answers.push(gt_id);
+        }
+        predictions.push(answers);
+    }
+    let s =
+        agent::evaluate(tasks, &predictions).map_err(|e| PipelineError::Input(e.to_string()))?;
+    Ok(AgentReport {
+        s_acc: s.s_acc,
+        t_acc: s.t_acc,
+        tasks: s.tasks,
+        steps: s.steps,
+        absent_answered_none: absent_none,
+        absent_steps,
+    })
+}
+
+/// The similarity that maps the map's keyframe camera centres onto their ground-truth centres
+/// (Umeyama with scale), and the RMSE after it (ATE).
+pub fn trajectory_alignment(mapper: &Mapper) -> Result<(Similarity, TrajectoryReport)> {
+    let (mut est, mut gt) = (Vec::new(), Vec::new());
+    for k in mapper.keyframes() {
+        if let (Some(c), Some(p)) = (mapper.camera_centre(k), k.gt_pose) {
+            est.push(c);
+            gt.push(Point3::new(p[0], p[1], p[2]));
+        }
+    }
+    let align = umeyama(&est, &gt, true)
+        .ok_or_else(|| PipelineError::Input("too few keyframes to align the map".into()))?;
+    let moved: Vec<Point3<f64>> = est.iter().map(|p| align.apply(p)).collect();
+    let report = TrajectoryReport {
+        ate_rmse_m: rmse(&moved, &gt),
+        alignment_scale: align.scale,
+        keyframes: est.len(),
+    };
+    Ok((align, report))
 }

@@ -103,6 +103,14 @@ pub fn rmse(a: &[Point3<f64>], b: &[Point3<f64>]) -> f64 {
         .sqrt()
 }
 
+/// An isometry from `[tx, ty, tz, qx, qy, qz, qw]` (the quaternion is normalized).
+pub fn isometry_from_tq(p: &[f64; 7]) -> nalgebra::Isometry3<f64> {
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        p[6], p[3], p[4], p[5],
+    ));
+    nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(p[0], p[1], p[2]), q)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,9 +8,11 @@
 #![warn(missing_docs)]
 
 pub mod align;
+pub mod commands;
 pub mod config;
 pub mod dataset;
 pub mod demo;
+pub mod export;
 pub mod geometry;
 pub mod io;
 pub mod labels;
@@ -18,6 +20,7 @@ pub mod pipeline;
 pub mod scene;
 pub mod sim_source;
 pub mod sim_tasks;
+pub mod source;
 
 pub use config::Config;
 pub use pipeline::{Anchoring, Mapper, PipelineError};

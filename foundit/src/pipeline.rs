@@ -62,6 +62,9 @@ pub enum PipelineError {
     /// The GFM runtime failed.
     #[error(transparent)]
     Gfm(#[from] gfm::GfmError),
+    /// A dataset could not be read.
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
     /// A file could not be written or read.
     #[error("{path}: {source}")]
     Io {
@@ -108,6 +111,8 @@ pub struct SubmapInput {
     pub shares_first: bool,
     /// Time the GFM (or its stand-in) took, in ms.
     pub gfm_ms: f64,
+    /// Time the image encoder took for the submap's keyframes, in ms.
+    pub encoder_ms: f64,
 }
 
 /// How submaps are placed in the world.
@@ -131,23 +136,165 @@ pub struct SubmapTiming {
     pub object_memory: f64,
     /// Places integration and deformation, and per-place vMF statistics.
     pub places_regions: f64,
+    /// Image-encoder inference for the submap's keyframes (model time, like `gfm`).
+    #[serde(default)]
+    pub encoder: f64,
+    /// Saving the map state after the submap ([`Mapper::save`]).
+    #[serde(default)]
+    pub persist: f64,
 }
 
 /// The overlap-relevant data of one keyframe: per grid pixel its camera point and confidence, its
 /// point in the submap frame, and its projective `submap_from_camera`.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 struct FrameSamples {
     camera: BTreeMap<usize, (Vector3<f64>, f32)>,
     submap: BTreeMap<usize, Point3<f64>>,
     submap_from_camera: Matrix4<f64>,
+    #[serde(with = "finite_or_neg_inf")]
     threshold: f32,
 }
 
-#[derive(Debug, Clone)]
+/// `f32` thresholds that may be `-inf` (no confidence) in JSON, which has no infinities.
+mod finite_or_neg_inf {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f32, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_some(v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f32, D::Error> {
+        Ok(Option::<f32>::deserialize(d)?.unwrap_or(f32::NEG_INFINITY))
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct SubmapRecord {
     world_from_submap: Matrix4<f64>,
-    /// The last keyframe (the next submap's overlap frame).
-    last: FrameSamples,
+}
+
+/// A factor of the pose graph as the map file keeps it (the graph is rebuilt from these on open).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum SavedFactor {
+    /// Prior on one submap.
+    Prior {
+        /// Submap.
+        submap: usize,
+        /// Prior value (row-major 4x4, det 1).
+        value: [f64; 16],
+        /// Isotropic sigma.
+        sigma: f64,
+    },
+    /// Relative transform `from^-1 to` between two submaps.
+    Between {
+        /// First submap.
+        from: usize,
+        /// Second submap.
+        to: usize,
+        /// Measured relative transform (row-major 4x4, det 1).
+        measured: [f64; 16],
+        /// Isotropic sigma.
+        sigma: f64,
+        /// Huber threshold (whitened units) for loop closures; `None` = Gaussian.
+        huber: Option<f64>,
+    },
+}
+
+/// One accepted loop closure.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LoopClosure {
+    /// Earlier submap.
+    pub old_submap: usize,
+    /// Current submap.
+    pub new_submap: usize,
+    /// Earlier keyframe (memory id).
+    pub old_keyframe: memory::KeyframeId,
+    /// Current keyframe (memory id).
+    pub new_keyframe: memory::KeyframeId,
+    /// Embedding cosine of the two keyframes.
+    pub similarity: f32,
+    /// Fraction of the current frame's pixels that the earlier frame sees at a consistent depth.
+    pub overlap: f64,
+}
+
+/// A loop-closure candidate ([`Mapper::loop_candidates`]).
+#[derive(Debug, Clone)]
+pub struct LoopCandidate {
+    /// Keyframe of the new submap.
+    pub new: KeyframeRecord,
+    /// Earlier keyframe.
+    pub old: KeyframeRecord,
+    /// Embedding cosine.
+    pub similarity: f32,
+}
+
+/// Fraction of `a`'s confident pixels (stride 4) that land inside `b`'s image at a depth within
+/// 5 % of `b`'s own depth there, both frames being in one pair frame.
+fn pair_overlap(a: &crate::source::FrameGeometry, b: &crate::source::FrameGeometry) -> f64 {
+    let (ka, kb) = (&a.intrinsics, &b.intrinsics);
+    let Some(b_from_l) = b.submap_from_camera.try_inverse() else {
+        return 0.0;
+    };
+    let m = b_from_l * a.submap_from_camera;
+    let thr = percentile(a.confidence.iter().copied(), 25.0).unwrap_or(f32::NEG_INFINITY);
+    let (mut tried, mut good) = (0usize, 0usize);
+    let wa = ka.width as usize;
+    for v in (0..ka.height as usize).step_by(4) {
+        for u in (0..wa).step_by(4) {
+            let i = v * wa + u;
+            let d = f64::from(a.depth[i]);
+            if !(d.is_finite() && d > 0.0) || a.confidence[i] < thr {
+                continue;
+            }
+            tried += 1;
+            let Some(x) = transform(&m, &ka.backproject(u as u32, v as u32, d)) else {
+                continue;
+            };
+            let Some((ub, vb)) = kb.project_to_pixel(&x.coords) else {
+                continue;
+            };
+            let db = f64::from(b.depth[(vb as usize) * kb.width as usize + ub as usize]);
+            if db.is_finite() && db > 0.0 && ((x.z - db) / db).abs() < 0.05 {
+                good += 1;
+            }
+        }
+    }
+    if tried == 0 {
+        0.0
+    } else {
+        good as f64 / tried as f64
+    }
+}
+
+/// `map.json` format name and version.
+pub const MAP_FORMAT: &str = "foundit-map";
+/// Version of `map.json`.
+pub const MAP_VERSION: u32 = 1;
+const MAP_FILE: &str = "map.json";
+const CACHE_FILE: &str = "cache.json";
+
+#[derive(Serialize, Deserialize)]
+struct MapFile {
+    format: String,
+    version: u32,
+    config: Config,
+    anchoring: Anchoring,
+    dim: usize,
+    source: serde_json::Value,
+    finished: bool,
+    submaps: Vec<SubmapRecord>,
+    factors: Vec<SavedFactor>,
+    loops: Vec<LoopClosure>,
+    keyframes: Vec<KeyframeRecord>,
+    timings: Vec<SubmapTiming>,
+    last_samples: Option<FrameSamples>,
+    /// File (in the map folder) with the places layer of this state.
+    places_file: String,
 }
 
 /// What the mapper keeps per keyframe.
@@ -165,8 +312,22 @@ pub struct KeyframeRecord {
     pub gt_pose: Option<[f64; 7]>,
 }
 
-/// The map under construction, queryable at any time.
+/// The map under construction, queryable at any time. Its folder is its state:
+///
+/// ```text
+/// MAP/map.json            format + version, config, source description, submap transforms, the
+///                         pose graph's factors, loop closures, keyframe records, timings, the
+///                         last overlap frame's samples, and the name of the places file
+/// MAP/places-NNNNNN.json  the places layer of that state (crate `places`' JSON)
+/// MAP/keyframes/          the keyframe visual memory (crate `memory`'s crash-safe store)
+/// MAP/cache.json          the cached memory (resolved object queries)
+/// ```
+///
+/// [`Mapper::save`] writes the places file, then `map.json` (the commit point, atomic), then
+/// removes older places files. [`Mapper::open`] reads `map.json` and rolls the keyframe store
+/// back to the keyframes it records, so a crash anywhere reopens as the last saved state.
 pub struct Mapper {
+    root: std::path::PathBuf,
     config: Config,
     anchoring: Anchoring,
     memory: memory::ObjectMemory,
@@ -175,9 +336,14 @@ pub struct Mapper {
     values: Values,
     optimizer: Optimizer,
     submaps: Vec<SubmapRecord>,
+    factors: Vec<SavedFactor>,
+    loops: Vec<LoopClosure>,
+    last_samples: Option<FrameSamples>,
     keyframes: Vec<KeyframeRecord>,
     timings: Vec<SubmapTiming>,
     dim: usize,
+    source: serde_json::Value,
+    finished: bool,
 }
 
 fn key(submap: usize) -> Key<SL4> {
@@ -198,28 +364,232 @@ pub fn percentile(values: impl Iterator<Item = f32>, p: f64) -> Option<f32> {
 }
 
 impl Mapper {
-    /// A new, empty map whose keyframe store lives in `dir` (created), for embeddings of `dim`.
+    /// A new, empty map in the folder `dir` (created; it must not hold a map yet), for embeddings
+    /// of `dim`. The empty state is saved at once, so the folder is a map from the start.
     pub fn create(config: Config, anchoring: Anchoring, dir: &Path, dim: usize) -> Result<Self> {
+        if dir.join(MAP_FILE).exists() {
+            return Err(PipelineError::Input(format!(
+                "{} already holds a map (open it, or choose another folder)",
+                dir.display()
+            )));
+        }
         let store = memory::KeyframeStore::create(dir.join("keyframes"), dim)?;
         let memory = memory::ObjectMemory::new(store, config.memory);
         let places = PlacesLayer::new(config.places.clone())?;
-        let optimizer = Optimizer::new(LmParams {
-            max_iterations: config.graph.max_iterations,
-            ..LmParams::default()
-        });
-        Ok(Self {
+        let mapper = Self {
+            root: dir.to_path_buf(),
+            optimizer: optimizer_for(&config),
             config,
             anchoring,
             memory,
             places,
             graph: FactorGraph::new(),
             values: Values::new(),
-            optimizer,
             submaps: Vec::new(),
+            factors: Vec::new(),
+            loops: Vec::new(),
+            last_samples: None,
             keyframes: Vec::new(),
             timings: Vec::new(),
             dim,
+            source: serde_json::Value::Null,
+            finished: false,
+        };
+        mapper.save()?;
+        Ok(mapper)
+    }
+
+    /// Reopens a map folder written by [`Mapper::save`] (see the type's doc for the layout). The
+    /// keyframe store is rolled back to the keyframes `map.json` records (a crash after a submap's
+    /// keyframes were stored but before the submap was saved); the pose graph is rebuilt from the
+    /// saved factors and the cached memory reloaded with the saved node transforms.
+    pub fn open(dir: &Path) -> Result<Self> {
+        let path = dir.join(MAP_FILE);
+        let bytes = std::fs::read(&path).map_err(|source| PipelineError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let file: MapFile = serde_json::from_slice(&bytes)
+            .map_err(|e| PipelineError::Input(format!("{}: {e}", path.display())))?;
+        if file.format != MAP_FORMAT || file.version != MAP_VERSION {
+            return Err(PipelineError::Input(format!(
+                "{}: format {} version {}, expected {MAP_FORMAT} {MAP_VERSION}",
+                path.display(),
+                file.format,
+                file.version
+            )));
+        }
+        let ppath = dir.join(&file.places_file);
+        let pjson = std::fs::read_to_string(&ppath).map_err(|source| PipelineError::Io {
+            path: ppath.display().to_string(),
+            source,
+        })?;
+        let places = PlacesLayer::from_json(&pjson)?;
+        let mut store = memory::KeyframeStore::open(dir.join("keyframes"))?;
+        if store.dim() != file.dim {
+            return Err(PipelineError::Input(format!(
+                "{}: embedding dimension {} but the keyframe store has {}",
+                path.display(),
+                file.dim,
+                store.dim()
+            )));
+        }
+        if store.len() < file.keyframes.len() {
+            return Err(PipelineError::Input(format!(
+                "{}: records {} keyframes but the store holds only {}",
+                path.display(),
+                file.keyframes.len(),
+                store.len()
+            )));
+        }
+        store.truncate(file.keyframes.len())?;
+        for (i, k) in file.keyframes.iter().enumerate() {
+            if k.memory_id as usize != i || k.submap >= file.submaps.len() {
+                return Err(PipelineError::Input(format!(
+                    "{}: keyframe record {i} is inconsistent",
+                    path.display()
+                )));
+            }
+        }
+        let mut memory = memory::ObjectMemory::new(store, file.config.memory);
+        let nodes: Vec<(u64, Matrix4<f64>)> = file
+            .submaps
+            .iter()
+            .enumerate()
+            .map(|(j, r)| (j as u64, r.world_from_submap))
+            .collect();
+        if !nodes.is_empty() {
+            memory.set_world_from_nodes(&nodes)?;
+        }
+        let cache = dir.join(CACHE_FILE);
+        if cache.exists() {
+            memory.load_cache(&cache)?;
+        }
+        let mut graph = FactorGraph::new();
+        for f in &file.factors {
+            add_factor(&mut graph, f, file.submaps.len())?;
+        }
+        let mut values = Values::new();
+        for (j, r) in file.submaps.iter().enumerate() {
+            values.insert(key(j), SL4::from_matrix(r.world_from_submap)?);
+        }
+        // drop places files of other (older or unfinished) states
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.starts_with("places-") && name != file.places_file {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        Ok(Self {
+            root: dir.to_path_buf(),
+            optimizer: optimizer_for(&file.config),
+            config: file.config,
+            anchoring: file.anchoring,
+            memory,
+            places,
+            graph,
+            values,
+            submaps: file.submaps,
+            factors: file.factors,
+            loops: file.loops,
+            last_samples: file.last_samples,
+            keyframes: file.keyframes,
+            timings: file.timings,
+            dim: file.dim,
+            source: file.source,
+            finished: file.finished,
         })
+    }
+
+    /// Saves the state (see the type's doc): places file, then `map.json` atomically, then the
+    /// cached memory; returns the time it took in ms.
+    pub fn save(&self) -> Result<f64> {
+        let t = Instant::now();
+        let io = |p: &Path| {
+            let path = p.display().to_string();
+            move |source| PipelineError::Io { path, source }
+        };
+        let places_file = format!("places-{:06}.json", self.submaps.len());
+        let ppath = self.root.join(&places_file);
+        crate::io::write_atomic(&ppath, self.places.to_json()?.as_bytes()).map_err(io(&ppath))?;
+        let file = MapFileRef {
+            format: MAP_FORMAT,
+            version: MAP_VERSION,
+            config: &self.config,
+            anchoring: self.anchoring,
+            dim: self.dim,
+            source: &self.source,
+            finished: self.finished,
+            submaps: &self.submaps,
+            factors: &self.factors,
+            loops: &self.loops,
+            keyframes: &self.keyframes,
+            timings: &self.timings,
+            last_samples: self.last_samples.as_ref(),
+            places_file: &places_file,
+        };
+        let json = serde_json::to_vec(&file)
+            .map_err(|e| PipelineError::Input(format!("serializing the map: {e}")))?;
+        let mpath = self.root.join(MAP_FILE);
+        crate::io::write_atomic(&mpath, &json).map_err(io(&mpath))?;
+        if let Ok(rd) = std::fs::read_dir(&self.root) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.starts_with("places-") && name.ends_with(".json") && name != places_file {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        self.save_cache()?;
+        Ok(t.elapsed().as_secs_f64() * 1e3)
+    }
+
+    /// Saves only the cached memory (after queries).
+    pub fn save_cache(&self) -> Result<()> {
+        Ok(self.memory.save_cache(&self.root.join(CACHE_FILE))?)
+    }
+
+    /// The map folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// How the map was made (set by the caller, saved with the map; e.g. the input format and
+    /// the models), so that a later process can resume it or answer queries with the same models.
+    pub fn source(&self) -> &serde_json::Value {
+        &self.source
+    }
+
+    /// Sets the source description (see [`Self::source`]).
+    pub fn set_source(&mut self, source: serde_json::Value) {
+        self.source = source;
+    }
+
+    /// Whether the source was mapped to its end.
+    pub fn is_finished(&self) -> bool {
+        self.finished
+    }
+
+    /// Marks the map as complete (or not).
+    pub fn set_finished(&mut self, finished: bool) {
+        self.finished = finished;
+    }
+
+    /// Anchoring of the map.
+    pub fn anchoring(&self) -> Anchoring {
+        self.anchoring
+    }
+
+    /// Accepted loop closures.
+    pub fn loop_closures(&self) -> &[LoopClosure] {
+        &self.loops
+    }
+
+    /// The object memory, mutably (queries).
+    pub fn memory_mut(&mut self) -> &mut memory::ObjectMemory {
+        &mut self.memory
     }
 
     /// The configuration.
@@ -245,6 +615,22 @@ impl Mapper {
     /// Per-submap timings.
     pub fn timings(&self) -> &[SubmapTiming] {
         &self.timings
+    }
+
+    /// Records the save time of the last submap (see [`SubmapTiming::persist`]).
+    pub fn record_persist_ms(&mut self, ms: f64) {
+        if let Some(t) = self.timings.last_mut() {
+            t.persist = ms;
+        }
+    }
+
+    /// Adds loop-closure time to the last submap's timing (pair GFM run, verification and
+    /// re-optimization).
+    pub fn record_loop_ms(&mut self, gfm_ms: f64, geometric_ms: f64) {
+        if let Some(t) = self.timings.last_mut() {
+            t.gfm += gfm_ms;
+            t.geometric_mapping += geometric_ms;
+        }
     }
 
     /// Number of submaps.
@@ -303,6 +689,19 @@ impl Mapper {
             self.config.submap.object_confidence_percentile,
         )
         .unwrap_or(f32::NEG_INFINITY);
+        // A confidence without spread (posed RGB-D: 1 where depth is valid) keeps every pixel
+        // rather than none.
+        let max_conf = input
+            .keyframes
+            .iter()
+            .flat_map(|k| k.confidence.iter().copied())
+            .filter(|c| c.is_finite())
+            .fold(f32::NEG_INFINITY, f32::max);
+        let thr = if thr >= max_conf {
+            f32::NEG_INFINITY
+        } else {
+            thr
+        };
         let stride = self.config.submap.point_stride.max(1);
         let mut ground: Vec<GroundPoint> = Vec::new();
         let mut other: Vec<Point3<f64>> = Vec::new();
@@ -381,32 +780,36 @@ impl Mapper {
             (Anchoring::Posed, _) => Matrix4::identity(),
             (Anchoring::Projective, 0) => self.anchor(&input, &ground),
             (Anchoring::Projective, _) => {
-                let prev = &self.submaps[s - 1];
-                let h = self.between(&prev.last, &first, input.shares_first)?;
-                prev.world_from_submap * h
+                let prev_last = self.last_samples.as_ref().ok_or_else(|| {
+                    PipelineError::Input("the previous submap's overlap frame is missing".into())
+                })?;
+                let h = self.between(prev_last, &first, input.shares_first)?;
+                self.submaps[s - 1].world_from_submap * h
             }
         };
         let x0 = SL4::from_matrix(world_from_submap)?;
         self.values.insert(key(s), x0.clone());
-        if s == 0 || self.anchoring == Anchoring::Posed {
-            let noise = GaussianNoise::isotropic(15, self.config.graph.prior_sigma)?;
-            self.graph
-                .add(PriorFactor::new(key(s), x0, NoiseModel::gaussian(noise))?);
+        let factor = if s == 0 || self.anchoring == Anchoring::Posed {
+            SavedFactor::Prior {
+                submap: s,
+                value: row_major(x0.matrix()),
+                sigma: self.config.graph.prior_sigma,
+            }
         } else {
             let prev = SL4::from_matrix(self.submaps[s - 1].world_from_submap)?;
             let measured = SL4::from_matrix(prev.inverse_matrix() * x0.matrix())?;
-            let noise = GaussianNoise::isotropic(15, self.config.graph.between_sigma)?;
-            self.graph.add(BetweenFactor::new(
-                key(s - 1),
-                key(s),
-                measured,
-                NoiseModel::gaussian(noise),
-            )?);
-        }
-        self.submaps.push(SubmapRecord {
-            world_from_submap,
-            last,
-        });
+            SavedFactor::Between {
+                from: s - 1,
+                to: s,
+                measured: row_major(measured.matrix()),
+                sigma: self.config.graph.between_sigma,
+                huber: None,
+            }
+        };
+        self.submaps.push(SubmapRecord { world_from_submap });
+        add_factor(&mut self.graph, &factor, self.submaps.len())?;
+        self.factors.push(factor);
+        self.last_samples = Some(last);
         let changed = self.optimize()?;
         let t1 = Instant::now();
 
@@ -488,9 +891,221 @@ impl Mapper {
             geometric_mapping: (t1 - t0).as_secs_f64() * 1e3,
             object_memory: (t2 - t1).as_secs_f64() * 1e3,
             places_regions: (t3 - t2).as_secs_f64() * 1e3,
+            encoder: input.encoder_ms,
+            persist: 0.0,
         };
         self.timings.push(timing);
         Ok(timing)
+    }
+
+    /// Loop-closure candidates for submap `s` (DESIGN.md "Geometric mapping"): pairs of a keyframe
+    /// of `s` and an earlier keyframe outside submaps `s` and `s - 1`, retrieved by image-embedding
+    /// cosine (at least `graph.loop_min_similarity`) and gated by the camera-centre distance in the
+    /// current estimate (at most `graph.loop_max_distance_m`); best first, at most
+    /// `graph.loops_per_submap`, one per earlier submap. Empty for posed maps (no drift to close).
+    pub fn loop_candidates(&self, s: usize) -> Vec<LoopCandidate> {
+        let g = &self.config.graph;
+        if self.anchoring == Anchoring::Posed || s < 2 || g.loops_per_submap == 0 {
+            return Vec::new();
+        }
+        let store = self.memory.store();
+        let current: Vec<&KeyframeRecord> =
+            self.keyframes.iter().filter(|k| k.submap == s).collect();
+        let mut pairs: Vec<LoopCandidate> = Vec::new();
+        for c in &current {
+            let (Ok(ec), Some(pc)) = (store.embedding(c.memory_id), self.camera_centre(c)) else {
+                continue;
+            };
+            for o in self.keyframes.iter().take_while(|k| k.submap + 1 < s) {
+                let Ok(eo) = store.embedding(o.memory_id) else {
+                    continue;
+                };
+                let sim = memory::score::dot(ec, eo);
+                if sim < g.loop_min_similarity {
+                    continue;
+                }
+                let Some(po) = self.camera_centre(o) else {
+                    continue;
+                };
+                if (pc - po).norm() > g.loop_max_distance_m {
+                    continue;
+                }
+                pairs.push(LoopCandidate {
+                    new: (*c).clone(),
+                    old: o.clone(),
+                    similarity: sim,
+                });
+            }
+        }
+        pairs.sort_by(|a, b| b.similarity.total_cmp(&a.similarity));
+        let mut out: Vec<LoopCandidate> = Vec::new();
+        for p in pairs {
+            if out.len() >= g.loops_per_submap {
+                break;
+            }
+            if out.iter().all(|q| q.old.submap != p.old.submap) {
+                out.push(p);
+            }
+        }
+        out
+    }
+
+    /// Verifies a loop candidate with the geometry model's output for the pair `[new, old]` (both
+    /// frames in one pair frame `L`) and, if it holds, adds a robust between factor and
+    /// re-optimizes (memory nodes and places follow). Returns the accepted closure, or `None`.
+    ///
+    /// For each frame `f` the pair run and the frame's own submap see the same pixels: the scale
+    /// between them is the median ratio of camera-point norms (VGGT-SLAM 2.0's overlap alignment),
+    /// so `H_{S_f <- L} = P^S_f diag(s_f, s_f, s_f, 1) (P^L_f)^-1`, and the factor measures
+    /// `old_from_new = H_{S_old <- L} H_{S_new <- L}^-1`. Verification: the fraction of the new
+    /// frame's confident pixels that, moved through `L` into the old camera, land inside its image
+    /// at a depth within 5 % of the old frame's own (pair-run) depth must reach
+    /// `graph.loop_min_inlier_ratio`.
+    pub fn add_loop(
+        &mut self,
+        cand: &LoopCandidate,
+        pair: &[crate::source::FrameGeometry],
+    ) -> Result<Option<LoopClosure>> {
+        if pair.len() != 2 {
+            return Err(PipelineError::Input(format!(
+                "a loop pair needs 2 frames, got {}",
+                pair.len()
+            )));
+        }
+        let (gn, go) = (&pair[0], &pair[1]);
+        let overlap = pair_overlap(gn, go);
+        if overlap < self.config.graph.loop_min_inlier_ratio {
+            return Ok(None);
+        }
+        let hn = self.frame_to_pair(&cand.new, gn)?;
+        let ho = self.frame_to_pair(&cand.old, go)?;
+        let (Some(hn), Some(ho)) = (hn, ho) else {
+            return Ok(None);
+        };
+        let Some(hn_inv) = hn.try_inverse() else {
+            return Ok(None);
+        };
+        let measured = SL4::from_matrix(ho * hn_inv)?;
+        // Reject closures that would move the new submap implausibly far from its estimate.
+        let est = SL4::from_matrix(
+            self.submaps[cand.old.submap]
+                .world_from_submap
+                .try_inverse()
+                .unwrap_or_else(Matrix4::identity)
+                * self.submaps[cand.new.submap].world_from_submap,
+        )?;
+        let probe = |m: &Matrix4<f64>| {
+            transform(
+                &(m * Matrix4::from_row_slice(&cand.new.submap_from_camera)),
+                &Point3::origin(),
+            )
+        };
+        match (probe(measured.matrix()), probe(est.matrix())) {
+            (Some(a), Some(b)) if (a - b).norm() <= self.config.graph.loop_max_distance_m => {}
+            _ => return Ok(None),
+        }
+        let factor = SavedFactor::Between {
+            from: cand.old.submap,
+            to: cand.new.submap,
+            measured: row_major(measured.matrix()),
+            sigma: self.config.graph.between_sigma,
+            huber: Some(self.config.graph.loop_huber),
+        };
+        add_factor(&mut self.graph, &factor, self.submaps.len())?;
+        self.factors.push(factor);
+        let changed = self.optimize()?;
+        let updates: Vec<(u64, Matrix4<f64>)> = changed
+            .iter()
+            .map(|&j| (j as u64, self.submaps[j].world_from_submap))
+            .collect();
+        if !updates.is_empty() {
+            self.memory.set_world_from_nodes(&updates)?;
+            let pu: Vec<(SubmapId, Matrix4<f64>)> = changed
+                .iter()
+                .map(|&j| (SubmapId(j as u64), self.submaps[j].world_from_submap))
+                .filter(|(id, _)| self.places.world_from_submap(*id).is_some())
+                .collect();
+            if !pu.is_empty() {
+                self.places.update_transforms(pu)?;
+            }
+        }
+        let closure = LoopClosure {
+            old_submap: cand.old.submap,
+            new_submap: cand.new.submap,
+            old_keyframe: cand.old.memory_id,
+            new_keyframe: cand.new.memory_id,
+            similarity: cand.similarity,
+            overlap,
+        };
+        self.loops.push(closure.clone());
+        Ok(Some(closure))
+    }
+
+    /// `H_{S_f <- L}` for keyframe `k` (see [`Self::add_loop`]), from its stored depth.
+    fn frame_to_pair(
+        &self,
+        k: &KeyframeRecord,
+        g: &crate::source::FrameGeometry,
+    ) -> Result<Option<Matrix4<f64>>> {
+        let store = self.memory.store();
+        let meta = store.keyframe(k.memory_id)?;
+        let depth = store.load_depth(k.memory_id)?;
+        let intr = meta.intrinsics;
+        if depth.data.len() != g.depth.len() || intr.pixel_count() != g.depth.len() {
+            return Err(PipelineError::Input(format!(
+                "loop pair frame {} has {} pixels, the stored keyframe {}",
+                k.frame_index,
+                g.depth.len(),
+                depth.data.len()
+            )));
+        }
+        let thr_pair = percentile(
+            g.confidence.iter().copied(),
+            self.config.submap.confidence_percentile,
+        )
+        .unwrap_or(f32::NEG_INFINITY);
+        let w = intr.width as usize;
+        let stride = self.config.submap.point_stride.max(1);
+        let mut pixels = Vec::new();
+        for v in (0..intr.height as usize).step_by(stride) {
+            for u in (0..w).step_by(stride) {
+                let i = v * w + u;
+                let (ds, dl) = (f64::from(depth.data[i]), f64::from(g.depth[i]));
+                if !(ds.is_finite() && ds > 0.0 && dl.is_finite() && dl > 0.0) {
+                    continue;
+                }
+                if g.confidence[i] <= thr_pair {
+                    continue;
+                }
+                pixels.push(sl4_graph::align::OverlapPixel {
+                    p_prev: intr.backproject(u as u32, v as u32, ds).coords,
+                    p_curr: intr.backproject(u as u32, v as u32, dl).coords,
+                    conf_prev: 1.0,
+                    conf_curr: 1.0,
+                });
+            }
+        }
+        if pixels.len() < 20 {
+            return Ok(None);
+        }
+        let eye = nalgebra::Matrix3::identity();
+        let sa = sl4_graph::align::scale_only_alignment(
+            &eye,
+            &eye,
+            &pixels,
+            0.0,
+            0.0,
+            None,
+            &sl4_graph::align::ScaleAlignConfig::default(),
+        )?;
+        let Some(inv_l) = g.submap_from_camera.try_inverse() else {
+            return Ok(None);
+        };
+        let sc = sa.scale;
+        let scale = Matrix4::from_diagonal(&nalgebra::Vector4::new(sc, sc, sc, 1.0));
+        Ok(Some(
+            Matrix4::from_row_slice(&k.submap_from_camera) * scale * inv_l,
+        ))
     }
 
     /// Gravity-aligned, metric anchor of the first submap: the ground plane becomes `z = 0`, the
@@ -663,6 +1278,79 @@ impl Mapper {
     pub fn plan(&self, from: &Point3<f64>, to: &Point3<f64>) -> Route {
         self.places.shortest_path_between_points(from, to)
     }
+}
+
+fn optimizer_for(config: &Config) -> Optimizer {
+    Optimizer::new(LmParams {
+        max_iterations: config.graph.max_iterations,
+        ..LmParams::default()
+    })
+}
+
+/// Adds a saved factor to the graph (checking its submap indices against `submaps`).
+fn add_factor(graph: &mut FactorGraph, f: &SavedFactor, submaps: usize) -> Result<()> {
+    match f {
+        SavedFactor::Prior {
+            submap,
+            value,
+            sigma,
+        } => {
+            if *submap >= submaps {
+                return Err(PipelineError::Input(format!(
+                    "prior on unknown submap {submap}"
+                )));
+            }
+            let noise = GaussianNoise::isotropic(15, *sigma)?;
+            graph.add(PriorFactor::new(
+                key(*submap),
+                SL4::from_matrix(Matrix4::from_row_slice(value))?,
+                NoiseModel::gaussian(noise),
+            )?);
+        }
+        SavedFactor::Between {
+            from,
+            to,
+            measured,
+            sigma,
+            huber,
+        } => {
+            if *from >= submaps || *to >= submaps || from == to {
+                return Err(PipelineError::Input(format!(
+                    "between factor {from} -> {to} with {submaps} submaps"
+                )));
+            }
+            let noise = GaussianNoise::isotropic(15, *sigma)?;
+            let model = match huber {
+                Some(k) => NoiseModel::robust(noise, sl4_graph::RobustKernel::Huber(*k)),
+                None => NoiseModel::gaussian(noise),
+            };
+            graph.add(BetweenFactor::new(
+                key(*from),
+                key(*to),
+                SL4::from_matrix(Matrix4::from_row_slice(measured))?,
+                model,
+            )?);
+        }
+    }
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct MapFileRef<'a> {
+    format: &'a str,
+    version: u32,
+    config: &'a Config,
+    anchoring: Anchoring,
+    dim: usize,
+    source: &'a serde_json::Value,
+    finished: bool,
+    submaps: &'a [SubmapRecord],
+    factors: &'a [SavedFactor],
+    loops: &'a [LoopClosure],
+    keyframes: &'a [KeyframeRecord],
+    timings: &'a [SubmapTiming],
+    last_samples: Option<&'a FrameSamples>,
+    places_file: &'a str,
 }
 
 fn row_major(m: &Matrix4<f64>) -> [f64; 16] {

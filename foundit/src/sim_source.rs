@@ -1,21 +1,21 @@
-//! The simulator as a source: render the trajectory, select keyframes by optical flow, run the GFM
-//! oracle per submap, and embed keyframes with the encoder oracle. Also the adapters that let the
-//! `memory` crate call the simulator's oracles through its model traits.
+//! The simulator as a source: [`SimFrames`] renders the trajectory, [`SimModels`] runs the GFM
+//! oracle per submap (or, for posed input, takes the depth and pose as given) and embeds keyframes
+//! with the encoder oracle. Also the adapters that let the `memory` crate call the simulator's
+//! oracles through its model traits, and a writer of TUM RGB-D sequences from the simulator.
 
 use std::collections::HashMap;
-use std::hash::{Hash, Hasher};
+use std::path::Path;
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
 
-use gfm::GrayImage;
-use gfm::keyframe::{KeyframeParams, KeyframeSelector, SubmapBatcher};
 use memory::{ModelError, RgbImage, ScoredMask};
 use nalgebra::{Isometry3, Matrix4};
 use sim::{EncoderOracle, GfmOracle, LabelEmbedder, SegmenterOracle};
 use sim::{Frame, Intrinsics, TrajectoryPose, World};
 
-use crate::config::Config;
-use crate::pipeline::{KeyframeInput, Mapper, PipelineError, Result, SubmapInput};
+use crate::pipeline::{Anchoring, PipelineError, Result};
+use crate::source::{FrameGeometry, FrameSource, Models, SourceFrame, posed_geometry};
+
+pub use crate::source::gray;
 
 /// Intrinsics in the memory crate's type (the simulator uses integer pixel centres).
 pub fn memory_intrinsics(k: &Intrinsics) -> memory::Intrinsics {
@@ -30,25 +30,12 @@ pub fn memory_intrinsics(k: &Intrinsics) -> memory::Intrinsics {
     }
 }
 
-/// Luminance in [0, 1] (Rec. 601 weights) for the keyframe tracker.
-pub fn gray(width: u32, height: u32, rgb: &[u8]) -> GrayImage {
-    let data = rgb
-        .chunks_exact(3)
-        .map(|p| {
-            (0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2])) / 255.0
-        })
-        .collect();
-    GrayImage {
-        width: width as usize,
-        height: height as usize,
-        data,
-    }
-}
-
+/// FNV-1a (64-bit) of the image bytes: stable across processes and Rust versions, so a pose book
+/// saved with a map finds its images again.
 fn image_key(data: &[u8]) -> u64 {
-    let mut h = std::collections::hash_map::DefaultHasher::new();
-    data.hash(&mut h);
-    h.finish()
+    data.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 /// Remembers which camera pose produced each keyframe image, so that the segmenter oracle (which
@@ -69,6 +56,54 @@ impl PoseBook {
     /// The pose of an image seen before.
     pub fn find(&self, rgb: &[u8]) -> Option<Isometry3<f64>> {
         self.poses.lock().ok()?.get(&image_key(rgb)).copied()
+    }
+
+    /// Number of images recorded.
+    pub fn len(&self) -> usize {
+        self.poses.lock().map(|m| m.len()).unwrap_or(0)
+    }
+
+    /// Whether no image is recorded.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Writes the book as JSON (`[[key, [tx, ty, tz, qx, qy, qz, qw]], ...]`) atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut rows: Vec<(u64, [f64; 7])> = self
+            .poses
+            .lock()
+            .map_err(|_| PipelineError::Input("pose book lock poisoned".into()))?
+            .iter()
+            .map(|(k, p)| {
+                let q = p.rotation.quaternion();
+                let t = p.translation.vector;
+                (*k, [t.x, t.y, t.z, q.i, q.j, q.k, q.w])
+            })
+            .collect();
+        rows.sort_by_key(|r| r.0);
+        let json = serde_json::to_vec(&rows).map_err(|e| PipelineError::Input(e.to_string()))?;
+        crate::io::write_atomic(path, &json).map_err(|source| PipelineError::Io {
+            path: path.display().to_string(),
+            source,
+        })
+    }
+
+    /// Reads a book written by [`Self::save`].
+    pub fn load(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|source| PipelineError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let rows: Vec<(u64, [f64; 7])> = serde_json::from_slice(&bytes)
+            .map_err(|e| PipelineError::Input(format!("{}: {e}", path.display())))?;
+        let book = Self::default();
+        if let Ok(mut m) = book.poses.lock() {
+            for (k, p) in rows {
+                m.insert(k, crate::geometry::isometry_from_tq(&p));
+            }
+        }
+        Ok(book)
     }
 }
 
@@ -122,115 +157,119 @@ impl<E: LabelEmbedder> memory::Segmenter for SimSegmenter<'_, E> {
     }
 }
 
-#[derive(Clone)]
-struct KeyframeFrame {
-    index: usize,
-    frame: Arc<Frame>,
-}
-
-/// Renders the trajectory and feeds the mapper submap by submap.
-pub struct SimRun<'a, E: LabelEmbedder> {
+/// The simulator's trajectory as a [`FrameSource`]: frame `i` is the rendering at pose `i`.
+pub struct SimFrames<'a> {
     /// The world.
     pub world: &'a World,
     /// Camera intrinsics.
     pub intrinsics: Intrinsics,
     /// The camera path.
     pub poses: &'a [TrajectoryPose],
-    /// GFM stand-in.
-    pub gfm: &'a GfmOracle,
+}
+
+impl FrameSource for SimFrames<'_> {
+    fn len_hint(&self) -> Option<usize> {
+        Some(self.poses.len())
+    }
+
+    fn frame(&mut self, index: usize) -> Result<Option<SourceFrame>> {
+        let Some(p) = self.poses.get(index) else {
+            return Ok(None);
+        };
+        let frame = sim::render(self.world, &self.intrinsics, &p.world_from_camera);
+        Ok(Some(sim_source_frame(
+            index,
+            frame,
+            p.world_from_camera,
+            &self.intrinsics,
+        )?))
+    }
+}
+
+/// A rendered frame as a [`SourceFrame`] (depth and pose included, the full frame attached).
+pub fn sim_source_frame(
+    index: usize,
+    frame: Frame,
+    world_from_camera: Isometry3<f64>,
+    k: &Intrinsics,
+) -> Result<SourceFrame> {
+    let rgb = RgbImage::new(frame.width, frame.height, frame.rgb.clone())?;
+    Ok(SourceFrame {
+        index,
+        rgb,
+        depth: Some(frame.depth.clone()),
+        world_from_camera: Some(world_from_camera),
+        intrinsics: Some(memory_intrinsics(k)),
+        sim: Some(Arc::new(frame)),
+    })
+}
+
+/// The simulator's oracles as [`Models`]: the GFM oracle (projective submaps, as from VGGT) or,
+/// with `gfm: None`, the frame's own depth and pose (posed RGB-D, e.g. a TUM sequence the
+/// simulator wrote); ground masks and image embeddings from the simulator's ground truth at the
+/// frame's pose (re-rendered when the frame came from files).
+pub struct SimModels<'a, E: LabelEmbedder> {
+    /// The world.
+    pub world: &'a World,
+    /// Camera intrinsics.
+    pub intrinsics: Intrinsics,
+    /// GFM stand-in; `None` = posed input.
+    pub gfm: Option<&'a GfmOracle>,
     /// Encoder stand-in.
     pub encoder: &'a EncoderOracle<E>,
     /// Where keyframe poses are recorded for the segmenter oracle.
     pub pose_book: PoseBook,
+    /// File the pose book is saved to at each checkpoint (a map's `sim-poses.json`).
+    pub pose_book_file: Option<std::path::PathBuf>,
 }
 
-/// Counters of a run.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
-pub struct RunStats {
-    /// Frames rendered and tracked.
-    pub frames: usize,
-    /// Keyframes selected.
-    pub keyframes: usize,
-    /// Submaps mapped.
-    pub submaps: usize,
-    /// Seconds spent rendering.
-    pub render_s: f64,
-    /// Seconds spent in keyframe selection.
-    pub keyframe_s: f64,
+impl<E: LabelEmbedder> SimModels<'_, E> {
+    fn sim_frame(&self, f: &SourceFrame) -> Result<(Arc<Frame>, Isometry3<f64>)> {
+        let pose = f.world_from_camera.ok_or_else(|| {
+            PipelineError::Input(format!(
+                "frame {}: the simulator's oracles need the frame's pose",
+                f.index
+            ))
+        })?;
+        let frame = match &f.sim {
+            Some(s) => s.clone(),
+            None => Arc::new(sim::render(self.world, &self.intrinsics, &pose)),
+        };
+        Ok((frame, pose))
+    }
 }
 
-impl<E: LabelEmbedder> SimRun<'_, E> {
-    /// Runs the whole trajectory through `mapper`; `progress(frame, of)` is called per frame.
-    pub fn run(
-        &self,
-        mapper: &mut Mapper,
-        config: &Config,
-        mut progress: impl FnMut(usize, usize),
-    ) -> Result<RunStats> {
-        let mut selector = KeyframeSelector::new(KeyframeParams {
-            min_disparity: config.keyframes.min_disparity_px as f32,
-            min_tracks: config.keyframes.min_tracks,
-            ..KeyframeParams::default()
-        });
-        let mut batcher = SubmapBatcher::new(config.submap.keyframes)?;
-        let mut stats = RunStats::default();
-        let stride = config.keyframes.frame_stride.max(1);
-        let n = self.poses.len();
-        for i in (0..n).step_by(stride) {
-            progress(i, n);
-            let t = Instant::now();
-            let frame = sim::render(
-                self.world,
-                &self.intrinsics,
-                &self.poses[i].world_from_camera,
-            );
-            stats.render_s += t.elapsed().as_secs_f64();
-            stats.frames += 1;
-            let t = Instant::now();
-            let g = gray(frame.width, frame.height, &frame.rgb);
-            let decision = selector.process(&g)?;
-            stats.keyframe_s += t.elapsed().as_secs_f64();
-            if !decision.is_keyframe() {
-                continue;
-            }
-            stats.keyframes += 1;
-            let kf = KeyframeFrame {
-                index: i,
-                frame: Arc::new(frame),
-            };
-            if let Some(batch) = batcher.push(kf) {
-                let input = self.submap(&batch, stats.submaps)?;
-                mapper.add_submap(input)?;
-                stats.submaps += 1;
-            }
-        }
-        if let Some(batch) = batcher.flush() {
-            // The remainder has at least one new keyframe besides the overlap frame.
-            let min = if stats.submaps > 0 { 2 } else { 1 };
-            if batch.len() >= min {
-                let input = self.submap(&batch, stats.submaps)?;
-                mapper.add_submap(input)?;
-                stats.submaps += 1;
-            }
-        }
-        progress(n, n);
-        Ok(stats)
+impl<E: LabelEmbedder> Models for SimModels<'_, E> {
+    fn dim(&self) -> usize {
+        self.encoder.embedder().dim()
     }
 
-    fn submap(&self, batch: &[KeyframeFrame], index: usize) -> Result<SubmapInput> {
-        let t = Instant::now();
-        let frames: Vec<Frame> = batch.iter().map(|k| (*k.frame).clone()).collect();
-        let poses: Vec<Isometry3<f64>> = batch
-            .iter()
-            .map(|k| self.poses[k.index].world_from_camera)
-            .collect();
-        let out = self
-            .gfm
-            .submap(&frames, &poses, &self.intrinsics, index as u64)?;
-        let gfm_ms = t.elapsed().as_secs_f64() * 1e3;
+    fn anchoring(&self) -> Anchoring {
+        if self.gfm.is_some() {
+            Anchoring::Projective
+        } else {
+            Anchoring::Posed
+        }
+    }
+
+    fn geometry(&self, frames: &[SourceFrame], submap: usize) -> Result<Vec<FrameGeometry>> {
+        let mut sims = Vec::with_capacity(frames.len());
+        for f in frames {
+            sims.push(self.sim_frame(f)?);
+        }
+        let Some(gfm) = self.gfm else {
+            return frames
+                .iter()
+                .zip(&sims)
+                .map(|(f, (s, _))| posed_geometry(f, s.ground.clone()))
+                .collect();
+        };
+        let rendered: Vec<Frame> = sims.iter().map(|(s, _)| (**s).clone()).collect();
+        let poses: Vec<Isometry3<f64>> = sims.iter().map(|(_, p)| *p).collect();
+        let out = gfm.submap(&rendered, &poses, &self.intrinsics, submap as u64)?;
         let k = &self.intrinsics;
-        let mut keyframes = Vec::with_capacity(batch.len());
-        for (j, kf) in batch.iter().enumerate() {
+        let mut geometry = Vec::with_capacity(frames.len());
+        for (j, f) in frames.iter().enumerate() {
             // The oracle's point map is projective in the camera points: fit that map (exact up to
             // rounding) on a pixel grid, as a GFM's depth + point-map heads are reconciled.
             let (mut src, mut dst) = (Vec::new(), Vec::new());
@@ -250,32 +289,125 @@ impl<E: LabelEmbedder> SimRun<'_, E> {
             if src.len() < 20 {
                 return Err(PipelineError::Input(format!(
                     "keyframe {} sees almost nothing (< 20 confident pixels)",
-                    kf.index
+                    f.index
                 )));
             }
             let submap_from_camera: Matrix4<f64> = crate::align::fit_projective(&src, &dst)?;
-            let pose = self.poses[kf.index].world_from_camera;
-            let embedding =
-                self.encoder
-                    .image_embedding(self.world, &kf.frame, &pose, kf.index as u64);
-            self.pose_book.record(&kf.frame.rgb, pose);
-            let rgb = RgbImage::new(kf.frame.width, kf.frame.height, kf.frame.rgb.clone())?;
-            keyframes.push(KeyframeInput {
-                frame_index: kf.index,
-                rgb,
+            geometry.push(FrameGeometry {
                 depth: out.depth[j].clone(),
                 confidence: out.confidence[j].clone(),
-                ground: kf.frame.ground.clone(),
+                ground: sims[j].0.ground.clone(),
                 intrinsics: memory_intrinsics(k),
                 submap_from_camera,
-                embedding,
-                gt_world_from_camera: Some(pose),
             });
         }
-        Ok(SubmapInput {
-            keyframes,
-            shares_first: index > 0,
-            gfm_ms,
-        })
+        Ok(geometry)
     }
+
+    fn embed(&self, f: &SourceFrame) -> Result<Vec<f32>> {
+        let (frame, pose) = self.sim_frame(f)?;
+        self.pose_book.record(&f.rgb.data, pose);
+        Ok(self
+            .encoder
+            .image_embedding(self.world, &frame, &pose, f.index as u64))
+    }
+
+    fn checkpoint(&self) -> Result<()> {
+        match &self.pose_book_file {
+            Some(p) => self.pose_book.save(p),
+            None => Ok(()),
+        }
+    }
+}
+
+/// Counters of a run (kept for the demo's report).
+pub type RunStats = crate::source::DriveStats;
+
+/// Renders the trajectory and feeds the mapper submap by submap (the simulator with its oracles).
+pub struct SimRun<'a, E: LabelEmbedder> {
+    /// The world.
+    pub world: &'a World,
+    /// Camera intrinsics.
+    pub intrinsics: Intrinsics,
+    /// The camera path.
+    pub poses: &'a [TrajectoryPose],
+    /// GFM stand-in (`None`: posed, ground-truth depth and poses).
+    pub gfm: Option<&'a GfmOracle>,
+    /// Encoder stand-in.
+    pub encoder: &'a EncoderOracle<E>,
+    /// Where keyframe poses are recorded for the segmenter oracle.
+    pub pose_book: PoseBook,
+}
+
+impl<E: LabelEmbedder> SimRun<'_, E> {
+    /// Runs (or resumes) the whole trajectory through `mapper`; `progress(frame, of)` per frame.
+    pub fn run(
+        &self,
+        mapper: &mut crate::pipeline::Mapper,
+        mut progress: impl FnMut(usize, usize),
+    ) -> Result<RunStats> {
+        let mut frames = SimFrames {
+            world: self.world,
+            intrinsics: self.intrinsics,
+            poses: self.poses,
+        };
+        let models = SimModels {
+            world: self.world,
+            intrinsics: self.intrinsics,
+            gfm: self.gfm,
+            encoder: self.encoder,
+            pose_book: self.pose_book.clone(),
+            pose_book_file: None,
+        };
+        let n = self.poses.len();
+        let stats = crate::source::drive(
+            mapper,
+            &mut frames,
+            &models,
+            |p| progress(p.frame, n),
+            |_| false,
+        )?;
+        progress(n, n);
+        Ok(stats)
+    }
+}
+
+/// Writes frames `0, stride, 2 stride, ...` of a simulated trajectory as a TUM RGB-D sequence in
+/// `dir`: `rgb/NNNNNN.png`, `depth/NNNNNN.png` (16-bit, 5000 units per metre as TUM), `rgb.txt`,
+/// `depth.txt`, `groundtruth.txt` and `intrinsics.json`. Timestamps are the trajectory's.
+pub fn write_tum_sequence(
+    world: &World,
+    intrinsics: &Intrinsics,
+    poses: &[TrajectoryPose],
+    stride: usize,
+    dir: &Path,
+) -> Result<usize> {
+    let io = |p: &Path| {
+        let path = p.display().to_string();
+        move |source| PipelineError::Io { path, source }
+    };
+    for sub in ["rgb", "depth"] {
+        std::fs::create_dir_all(dir.join(sub)).map_err(io(&dir.join(sub)))?;
+    }
+    let mut index = Vec::new();
+    for (i, p) in poses.iter().enumerate().step_by(stride.max(1)) {
+        let f = sim::render(world, intrinsics, &p.world_from_camera);
+        let (r, d) = (format!("rgb/{i:06}.png"), format!("depth/{i:06}.png"));
+        sim::export::write_rgb_png(&dir.join(&r), &f)?;
+        let depth: Vec<u16> = f
+            .depth
+            .iter()
+            .map(|z| {
+                if z.is_finite() && *z > 0.0 {
+                    (f64::from(*z) * 5000.0).round().clamp(0.0, 65535.0) as u16
+                } else {
+                    0
+                }
+            })
+            .collect();
+        crate::dataset::write_depth_png16(&dir.join(&d), f.width, f.height, &depth)?;
+        index.push((p.t, r, d, p.world_from_camera));
+    }
+    crate::dataset::write_tum_index(dir, &index, &memory_intrinsics(intrinsics))?;
+    Ok(index.len())
 }

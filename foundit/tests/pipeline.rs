@@ -41,11 +41,11 @@ fn maps_the_first_rooms_against_ground_truth() {
         world: &world,
         intrinsics: k,
         poses,
-        gfm: &gfm,
+        gfm: Some(&gfm),
         encoder: &encoder,
         pose_book: book.clone(),
     };
-    let stats = run.run(&mut mapper, &config, |_, _| {}).unwrap();
+    let stats = run.run(&mut mapper, |_, _| {}).unwrap();
     assert!(stats.submaps >= 3, "{stats:?}");
     assert_eq!(mapper.submap_count(), stats.submaps);
     assert_eq!(mapper.memory().store().len(), mapper.keyframes().len());

@@ -1,0 +1,378 @@
+//! Frames in, submaps out: the part of the pipeline in front of [`Mapper::add_submap`].
+//!
+//! A [`FrameSource`] gives frames by index (the simulator renders them, a dataset reads them, a
+//! live folder waits for them). A [`Models`] set turns a batch of keyframes into submap geometry
+//! (a GFM, the simulator's GFM oracle, or a posed RGB-D dataset's own depth and poses) and embeds
+//! keyframe images. [`drive`] runs keyframe selection (pyramidal Lucas-Kanade, DESIGN.md
+//! "Geometric mapping") and batching (16 new keyframes + the overlap frame), adds each submap to
+//! the mapper and saves the map after each one.
+//!
+//! **Resuming.** The map folder is the state. A mapper reopened with [`Mapper::open`] knows the
+//! frame index of its last keyframe (the next submap's overlap frame); [`drive`] restarts the
+//! keyframe tracker on that frame (a keyframe re-seeds the tracker exactly as the first frame
+//! does) and continues with the next frame of the same stride, so an interrupted run and an
+//! uninterrupted one select the same keyframes and build the same submaps.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use gfm::GrayImage;
+use gfm::keyframe::{KeyframeParams, KeyframeSelector};
+use nalgebra::{Isometry3, Matrix4};
+
+use crate::pipeline::{Anchoring, KeyframeInput, Mapper, PipelineError, Result, SubmapInput};
+
+/// One input frame.
+#[derive(Debug, Clone)]
+pub struct SourceFrame {
+    /// Index in the input sequence (the source's numbering; strides skip indices).
+    pub index: usize,
+    /// RGB image.
+    pub rgb: memory::RgbImage,
+    /// Metric depth along the optical axis, row-major (posed RGB-D input); non-finite = none.
+    pub depth: Option<Vec<f32>>,
+    /// Ground-truth (or dataset) `world_from_camera`.
+    pub world_from_camera: Option<Isometry3<f64>>,
+    /// Intrinsics, when the source knows them.
+    pub intrinsics: Option<memory::Intrinsics>,
+    /// The simulator's full frame (labels, ground mask), when the simulator rendered it.
+    pub sim: Option<Arc<sim::Frame>>,
+}
+
+/// Per keyframe, what the geometry model gives.
+#[derive(Debug, Clone)]
+pub struct FrameGeometry {
+    /// Depth in the submap's units.
+    pub depth: Vec<f32>,
+    /// Confidence per pixel (higher is better).
+    pub confidence: Vec<f32>,
+    /// Traversable-ground mask per pixel.
+    pub ground: Vec<bool>,
+    /// Intrinsics.
+    pub intrinsics: memory::Intrinsics,
+    /// Projective map from camera points to the submap frame.
+    pub submap_from_camera: Matrix4<f64>,
+}
+
+/// Frames by index.
+pub trait FrameSource {
+    /// Number of frames, when known (for progress).
+    fn len_hint(&self) -> Option<usize>;
+    /// The frame with this index; `None` past the end of the sequence. Indices are asked in
+    /// increasing order, except that a resumed run first asks for its overlap frame again.
+    fn frame(&mut self, index: usize) -> Result<Option<SourceFrame>>;
+}
+
+/// The models that turn keyframes into a submap.
+pub trait Models {
+    /// Image-embedding dimension.
+    fn dim(&self) -> usize;
+    /// How the geometry places submaps in the world.
+    fn anchoring(&self) -> Anchoring;
+    /// Geometry of one submap's keyframes (`frames[0]` is the overlap frame after the first
+    /// submap); `submap` is the submap's index (seeds stochastic stand-ins).
+    fn geometry(&self, frames: &[SourceFrame], submap: usize) -> Result<Vec<FrameGeometry>>;
+    /// Image embedding of a keyframe.
+    fn embed(&self, frame: &SourceFrame) -> Result<Vec<f32>>;
+    /// Persists whatever state the models keep about the keyframes embedded so far; called
+    /// before each map save, so a saved map never refers to state the models lost.
+    fn checkpoint(&self) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// What [`drive`] reports as it goes.
+#[derive(Debug, Clone, Copy)]
+pub struct Progress {
+    /// Frame index just read.
+    pub frame: usize,
+    /// Frames in the sequence, if known.
+    pub of: Option<usize>,
+    /// Keyframes in the map.
+    pub keyframes: usize,
+    /// Submaps in the map.
+    pub submaps: usize,
+}
+
+/// Counters of one [`drive`] call.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct DriveStats {
+    /// Frames read and tracked in this call.
+    pub frames: usize,
+    /// New keyframes selected in this call.
+    pub keyframes: usize,
+    /// Submaps added in this call.
+    pub submaps: usize,
+    /// Seconds spent reading or rendering frames.
+    pub read_s: f64,
+    /// Seconds spent in keyframe selection.
+    pub keyframe_s: f64,
+    /// Whether this call resumed an interrupted map.
+    pub resumed: bool,
+    /// Wall time of the call, seconds.
+    pub wall_s: f64,
+}
+
+impl DriveStats {
+    /// Frames per second of the whole call.
+    pub fn fps(&self) -> f64 {
+        if self.wall_s > 0.0 {
+            self.frames as f64 / self.wall_s
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Luminance in [0, 1] (Rec. 601 weights) for the keyframe tracker.
+pub fn gray(width: u32, height: u32, rgb: &[u8]) -> GrayImage {
+    let data = rgb
+        .chunks_exact(3)
+        .map(|p| {
+            (0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2])) / 255.0
+        })
+        .collect();
+    GrayImage {
+        width: width as usize,
+        height: height as usize,
+        data,
+    }
+}
+
+/// Runs `source` through keyframe selection, batching, `models` and `mapper` to the end of the
+/// sequence (or until `stop` says so between frames, given the current progress), saving the map
+/// after every submap; see the module doc for resuming. Returns this call's counters. A stopped
+/// run leaves the map unfinished: the keyframes after its last submap are selected again by the
+/// next run.
+pub fn drive(
+    mapper: &mut Mapper,
+    source: &mut dyn FrameSource,
+    models: &dyn Models,
+    mut progress: impl FnMut(Progress),
+    mut stop: impl FnMut(&Progress) -> bool,
+) -> Result<DriveStats> {
+    let start = Instant::now();
+    let mut stats = DriveStats::default();
+    if mapper.is_finished() {
+        return Ok(stats);
+    }
+    if models.dim() != mapper.dim() {
+        return Err(PipelineError::Input(format!(
+            "the models embed in {} dimensions, the map in {}",
+            models.dim(),
+            mapper.dim()
+        )));
+    }
+    if models.anchoring() != mapper.anchoring() {
+        return Err(PipelineError::Input(format!(
+            "the models give {:?} geometry, the map is {:?}",
+            models.anchoring(),
+            mapper.anchoring()
+        )));
+    }
+    let config = mapper.config().clone();
+    let mut selector = KeyframeSelector::new(KeyframeParams {
+        min_disparity: config.keyframes.min_disparity_px as f32,
+        min_tracks: config.keyframes.min_tracks,
+        ..KeyframeParams::default()
+    });
+    let size = config.submap.keyframes.max(1);
+    let stride = config.keyframes.frame_stride.max(1);
+    let mut overlap: Option<SourceFrame> = None;
+    let mut pending: Vec<SourceFrame> = Vec::new();
+    let mut next = 0usize;
+    if let Some(last) = mapper.keyframes().last() {
+        let index = last.frame_index;
+        let f = source.frame(index)?.ok_or_else(|| {
+            PipelineError::Input(format!(
+                "the map ends with frame {index}, which the input no longer has"
+            ))
+        })?;
+        selector.process(&gray(f.rgb.width, f.rgb.height, &f.rgb.data))?;
+        overlap = Some(f);
+        next = index + stride;
+        stats.resumed = true;
+    }
+    let of = source.len_hint();
+    loop {
+        let now = Progress {
+            frame: next,
+            of,
+            keyframes: mapper.keyframes().len(),
+            submaps: mapper.submap_count(),
+        };
+        if stop(&now) {
+            return finish(mapper, stats, start, false);
+        }
+        let t = Instant::now();
+        let Some(frame) = source.frame(next)? else {
+            break;
+        };
+        stats.read_s += t.elapsed().as_secs_f64();
+        stats.frames += 1;
+        let t = Instant::now();
+        let g = gray(frame.rgb.width, frame.rgb.height, &frame.rgb.data);
+        let decision = selector.process(&g)?;
+        stats.keyframe_s += t.elapsed().as_secs_f64();
+        next += stride;
+        progress(Progress {
+            frame: frame.index,
+            of,
+            keyframes: mapper.keyframes().len() + pending.len(),
+            submaps: mapper.submap_count(),
+        });
+        if !decision.is_keyframe() {
+            continue;
+        }
+        stats.keyframes += 1;
+        pending.push(frame);
+        if pending.len() >= size {
+            emit(mapper, source, models, &mut overlap, &mut pending)?;
+            stats.submaps += 1;
+        }
+    }
+    if !pending.is_empty() {
+        emit(mapper, source, models, &mut overlap, &mut pending)?;
+        stats.submaps += 1;
+    }
+    finish(mapper, stats, start, true)
+}
+
+fn finish(
+    mapper: &mut Mapper,
+    mut stats: DriveStats,
+    start: Instant,
+    finished: bool,
+) -> Result<DriveStats> {
+    mapper.set_finished(finished);
+    mapper.save()?;
+    stats.wall_s = start.elapsed().as_secs_f64();
+    Ok(stats)
+}
+
+/// Builds the submap `overlap + pending`, adds it, closes loops and saves the map.
+fn emit(
+    mapper: &mut Mapper,
+    source: &mut dyn FrameSource,
+    models: &dyn Models,
+    overlap: &mut Option<SourceFrame>,
+    pending: &mut Vec<SourceFrame>,
+) -> Result<()> {
+    let shares_first = overlap.is_some();
+    let mut batch: Vec<SourceFrame> = Vec::with_capacity(pending.len() + 1);
+    batch.extend(overlap.take());
+    batch.append(pending);
+    let s = mapper.submap_count();
+    let t = Instant::now();
+    let geometry = models.geometry(&batch, s)?;
+    let gfm_ms = t.elapsed().as_secs_f64() * 1e3;
+    if geometry.len() != batch.len() {
+        return Err(PipelineError::Input(format!(
+            "the geometry model returned {} frames for a submap of {}",
+            geometry.len(),
+            batch.len()
+        )));
+    }
+    let t = Instant::now();
+    let mut keyframes = Vec::with_capacity(batch.len());
+    for (j, (f, g)) in batch.iter().zip(geometry).enumerate() {
+        // the overlap frame is already in the memory: no embedding needed
+        let embedding = if j == 0 && shares_first {
+            Vec::new()
+        } else {
+            models.embed(f)?
+        };
+        keyframes.push(KeyframeInput {
+            frame_index: f.index,
+            rgb: f.rgb.clone(),
+            depth: g.depth,
+            confidence: g.confidence,
+            ground: g.ground,
+            intrinsics: g.intrinsics,
+            submap_from_camera: g.submap_from_camera,
+            embedding,
+            gt_world_from_camera: f.world_from_camera,
+        });
+    }
+    let encoder_ms = t.elapsed().as_secs_f64() * 1e3;
+    mapper.add_submap(SubmapInput {
+        keyframes,
+        shares_first,
+        gfm_ms,
+        encoder_ms,
+    })?;
+    close_loops(mapper, source, models, &batch, s)?;
+    let t = Instant::now();
+    models.checkpoint()?;
+    let ms = mapper.save()? + t.elapsed().as_secs_f64() * 1e3;
+    mapper.record_persist_ms(ms);
+    *overlap = batch.pop();
+    Ok(())
+}
+
+/// Geometry of a posed RGB-D frame: its own depth (confidence 1 where valid, 0 elsewhere) and its
+/// pose as `submap_from_camera` (the submap frame is the world). `ground` comes from the caller.
+pub fn posed_geometry(frame: &SourceFrame, ground: Vec<bool>) -> Result<FrameGeometry> {
+    let (Some(depth), Some(pose), Some(k)) =
+        (&frame.depth, &frame.world_from_camera, frame.intrinsics)
+    else {
+        return Err(PipelineError::Input(format!(
+            "frame {}: posed RGB-D input needs depth, a pose and intrinsics",
+            frame.index
+        )));
+    };
+    let n = k.pixel_count();
+    if depth.len() != n || ground.len() != n {
+        return Err(PipelineError::Input(format!(
+            "frame {}: depth/ground of {}/{} pixels, intrinsics say {n}",
+            frame.index,
+            depth.len(),
+            ground.len()
+        )));
+    }
+    let confidence = depth
+        .iter()
+        .map(|d| if d.is_finite() && *d > 0.0 { 1.0 } else { 0.0 })
+        .collect();
+    Ok(FrameGeometry {
+        depth: depth.clone(),
+        confidence,
+        ground,
+        intrinsics: k,
+        submap_from_camera: pose.to_homogeneous(),
+    })
+}
+
+/// Offset of the seeds given to the geometry model for loop pairs (submap indices stay below).
+const LOOP_SEED_BASE: usize = 1 << 20;
+
+/// Loop closure after submap `s`: candidates by retrieval, the geometry model on each pair,
+/// verification and a robust factor ([`Mapper::loop_candidates`], [`Mapper::add_loop`]).
+fn close_loops(
+    mapper: &mut Mapper,
+    source: &mut dyn FrameSource,
+    models: &dyn Models,
+    batch: &[SourceFrame],
+    s: usize,
+) -> Result<usize> {
+    let cands = mapper.loop_candidates(s);
+    let mut added = 0usize;
+    for (k, c) in cands.iter().enumerate() {
+        let Some(new) = batch.iter().find(|f| f.index == c.new.frame_index) else {
+            continue;
+        };
+        let t = Instant::now();
+        let Some(old) = source.frame(c.old.frame_index)? else {
+            continue;
+        };
+        let pair = [new.clone(), old];
+        let geometry = models.geometry(&pair, LOOP_SEED_BASE + s * 16 + k)?;
+        let gfm_ms = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        if mapper.add_loop(c, &geometry)?.is_some() {
+            added += 1;
+        }
+        mapper.record_loop_ms(gfm_ms, t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(added)
+}

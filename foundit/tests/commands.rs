@@ -1,0 +1,474 @@
+//! The `foundit` commands end to end on a short stretch of the simulated trajectory: `map` with an
+//! interruption (a submap limit, and a killed process) continues where it stopped and builds the
+//! same map as an uninterrupted run; `query`, `region`, `path` and `eval` answer from the saved map
+//! in new processes; a TUM sequence written by the simulator maps like the simulator's own input.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is a failed test
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use foundit::commands::{self, InputFormat, LabelChoice, LabelSource, MapOptions, ModelsFile};
+use serde_json::Value;
+
+/// Frames of the trajectory used here (stride 2: 60 frames, 4-5 submaps).
+const FRAMES: usize = 120;
+
+/// The venv's Python (`FOUNDIT_PYTHON` overrides); run ./setup.sh to create it.
+fn python() -> PathBuf {
+    if let Ok(p) = std::env::var("FOUNDIT_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    assert!(p.exists(), "{} missing: run ./setup.sh", p.display());
+    p
+}
+
+fn bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_foundit"))
+}
+
+fn run_json(args: &[&str]) -> Value {
+    let out = Command::new(bin()).args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "foundit {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    serde_json::from_str(text.lines().last().unwrap()).unwrap()
+}
+
+fn map_args(out: &Path, extra: &[&str]) -> Vec<String> {
+    let mut v: Vec<String> = [
+        "map",
+        "--format",
+        "sim",
+        "--labels",
+        "hashing",
+        "--frames",
+        &FRAMES.to_string(),
+        "--out",
+        out.to_str().unwrap(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    v.extend(extra.iter().map(|s| s.to_string()));
+    v
+}
+
+fn map_file(dir: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(dir.join("map.json")).unwrap()).unwrap()
+}
+
+/// The parts of two maps that must agree: keyframes (frame indices), submap transforms, places.
+fn assert_same_map(a: &Path, b: &Path) {
+    let (ma, mb) = (map_file(a), map_file(b));
+    let frames = |m: &Value| -> Vec<u64> {
+        m["keyframes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|k| k["frame_index"].as_u64().unwrap())
+            .collect()
+    };
+    assert_eq!(frames(&ma), frames(&mb), "keyframes differ");
+    let subs = |m: &Value| -> Vec<Vec<f64>> {
+        m["submaps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| {
+                s["world_from_submap"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect()
+            })
+            .collect()
+    };
+    let (sa, sb) = (subs(&ma), subs(&mb));
+    assert_eq!(sa.len(), sb.len());
+    for (x, y) in sa.iter().zip(&sb) {
+        for (p, q) in x.iter().zip(y) {
+            assert!((p - q).abs() < 1e-9, "submap transforms differ: {p} vs {q}");
+        }
+    }
+    assert!(ma["finished"].as_bool().unwrap() && mb["finished"].as_bool().unwrap());
+    let pa = foundit::Mapper::open(a).unwrap();
+    let pb = foundit::Mapper::open(b).unwrap();
+    assert_eq!(pa.places().len(), pb.places().len());
+    assert_eq!(pa.memory().store().len(), pb.memory().store().len());
+}
+
+#[test]
+fn map_resumes_after_interruptions_and_commands_answer_from_the_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let full = tmp.path().join("full");
+    let args = map_args(&full, &[]);
+    let v = run_json(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(v["finished"], true);
+    assert!(v["submaps"].as_u64().unwrap() >= 3, "{v}");
+    // a finished map: rerunning does nothing
+    let again = run_json(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(again["new_submaps"], 0);
+    assert_eq!(again["frames_read"], 0);
+
+    // interrupted by a submap limit, then continued
+    let stepped = tmp.path().join("stepped");
+    let a1 = map_args(&stepped, &["--max-submaps", "2"]);
+    let v1 = run_json(&a1.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(v1["finished"], false);
+    assert_eq!(v1["submaps"], 2);
+    let a2 = map_args(&stepped, &[]);
+    let v2 = run_json(&a2.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(v2["resumed"], true);
+    assert_same_map(&full, &stepped);
+
+    // killed mid-run (SIGKILL once two submaps are saved), then continued
+    let killed = tmp.path().join("killed");
+    let mut child = Command::new(bin())
+        .args(map_args(&killed, &[]))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    loop {
+        let done = killed.join("map.json").exists()
+            && std::fs::read(killed.join("map.json"))
+                .ok()
+                .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+                .is_some_and(|m| m["submaps"].as_array().is_some_and(|s| s.len() >= 2));
+        if done || child.try_wait().unwrap().is_some() {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(300), "mapping stalled");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    let v3 = run_json(
+        &map_args(&killed, &[])
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert_eq!(v3["finished"], true);
+    assert_same_map(&full, &killed);
+
+    // a different input for an existing map is refused
+    let other = run_json_err(&[
+        "map",
+        "--format",
+        "sim",
+        "--labels",
+        "hashing",
+        "--frames",
+        "80",
+        "--out",
+        full.to_str().unwrap(),
+    ]);
+    assert!(other.contains("was mapped from"), "{other}");
+
+    // queries in new processes
+    let m = full.to_str().unwrap();
+    let world = sim::World::generate(&sim::WorldParams::default()).unwrap();
+    let q = run_json(&["query", m, "get the sofa"]);
+    assert_eq!(q["query"], "sofa");
+    assert_eq!(q["from_cache"], false);
+    let absent = run_json(&["query", m, "piano"]);
+    assert!(world.class_id("piano").is_none());
+    assert_eq!(absent["status"], "not_present");
+    let cached = run_json(&["query", m, "sofa"]);
+    assert_eq!(
+        cached["from_cache"], true,
+        "the cache is saved with the map"
+    );
+    assert_eq!(cached["instances"], q["instances"]);
+    if q["status"] == "found" {
+        // each box centre lies near a true sofa (the map frame is metric and gravity-aligned, so
+        // compare heights, which need no alignment, within 0.5 m)
+        let truth: Vec<f64> = world
+            .objects()
+            .iter()
+            .filter(|o| o.label == "sofa")
+            .map(|o| o.obb.center.z)
+            .collect();
+        for inst in q["instances"].as_array().unwrap() {
+            let z = inst["box"]["center"][2].as_f64().unwrap();
+            assert!(
+                truth.iter().any(|t| (t - z).abs() < 0.5),
+                "sofa at height {z}"
+            );
+            assert!(!inst["keyframes"].as_array().unwrap().is_empty());
+        }
+    }
+    let r = run_json(&["region", m, "living room"]);
+    assert_eq!(r["query"], "living room");
+    assert!(r["regions"].is_array());
+    let p = run_json(&["path", m, "--from", "0,0,0", "--to", "0.5,0.5,0"]);
+    assert!(
+        p["status"] == "found" || p["status"] == "unreachable",
+        "{p}"
+    );
+    if p["status"] == "found" {
+        assert!(p["length_m"].as_f64().unwrap() >= 0.0);
+    }
+    let bad = run_json_err(&["path", m, "--from", "0,0", "--to", "sofa"]);
+    assert!(bad.contains("X,Y,Z"), "{bad}");
+
+    // exports of the saved map, with a region query and a planned path
+    for (format, file) in [
+        ("json", "sg.json"),
+        ("spark-dsg", "dsg.json"),
+        ("ply", "map.ply"),
+        ("png", "map.png"),
+    ] {
+        let out = tmp.path().join(file);
+        let v = run_json(&[
+            "export",
+            m,
+            "--format",
+            format,
+            "--out",
+            out.to_str().unwrap(),
+            "--regions",
+            "living room",
+            "--points",
+            "5000",
+        ]);
+        assert!(out.exists(), "{format}: {v}");
+        assert_eq!(v["format"], format);
+        let places = foundit::Mapper::open(&full).unwrap().places().len();
+        assert_eq!(v["counts"]["places"].as_u64().unwrap() as usize, places);
+        if format == "json" {
+            let g = foundit::export::read_json(&out).unwrap();
+            assert_eq!(g.places.len(), places);
+            // the cached sofa query is in the object layer, the absent piano is not
+            assert!(g.objects.iter().all(|o| o.query != "piano"));
+        }
+    }
+    let bad = run_json_err(&["export", m, "--format", "obj"]);
+    assert!(bad.contains("unknown export format"), "{bad}");
+
+    // SG3D on the map with the offline baseline agent: transcripts saved
+    let sg = run_json(&["eval", "sg3d", m]);
+    assert_eq!(sg["agent"], "baseline");
+    let (s, t) = (sg["s_acc"].as_f64().unwrap(), sg["t_acc"].as_f64().unwrap());
+    assert!((0.0..=1.0).contains(&s) && (0.0..=1.0).contains(&t) && t <= s + 1e-12);
+    assert!(full.join("sg3d").join("task-0.json").exists());
+}
+
+fn run_json_err(args: &[&str]) -> String {
+    let out = Command::new(bin()).args(args).output().unwrap();
+    assert!(!out.status.success(), "foundit {args:?} should fail");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn eval_commands_score_known_answers() {
+    let tmp = tempfile::tempdir().unwrap();
+    let world = sim::World::generate(&sim::WorldParams::default()).unwrap();
+    // Clio: the ground truth as its own prediction is perfect; one box moved far is a miss.
+    let tasks = sim::export::clio_tasks(&world);
+    let gt = tmp.path().join("tasks.yaml");
+    sim::export::write_clio_tasks(&gt, &tasks).unwrap();
+    let parsed = memory::metrics::parse_clio_tasks(&std::fs::read_to_string(&gt).unwrap()).unwrap();
+    let perfect: memory::metrics::Tasks<memory::metrics::ScoredBox> = parsed
+        .iter()
+        .map(|(q, boxes)| {
+            (
+                q.clone(),
+                boxes
+                    .iter()
+                    .map(|b| memory::metrics::ScoredBox {
+                        bbox: *b,
+                        score: 1.0,
+                    })
+                    .collect(),
+            )
+        })
+        .collect();
+    let pred = tmp.path().join("pred.yaml");
+    std::fs::write(&pred, memory::metrics::write_clio_predictions(&perfect)).unwrap();
+    let v = run_json(&[
+        "eval",
+        "clio",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--pred",
+        pred.to_str().unwrap(),
+    ]);
+    for k in ["strict_recall", "weak_recall", "iou", "precision"] {
+        assert!((v[k].as_f64().unwrap() - 1.0).abs() < 1e-9, "{k}: {v}");
+    }
+    // JSON of the same structure is accepted too
+    let gj = tmp.path().join("tasks.json");
+    let conv = Command::new(python())
+        .args([
+            "-c",
+            "import json, sys, yaml; json.dump(yaml.safe_load(open(sys.argv[1])), open(sys.argv[2], 'w'))",
+            pred.to_str().unwrap(),
+            gj.to_str().unwrap(),
+        ])
+        .status()
+        .unwrap();
+    assert!(
+        conv.success(),
+        "PyYAML in the venv converts the predictions to JSON"
+    );
+    let vj = run_json(&[
+        "eval",
+        "clio",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--pred",
+        gj.to_str().unwrap(),
+    ]);
+    assert_eq!(vj["strict_recall"], v["strict_recall"]);
+
+    // Rooms: the truth scores 1/1; merging everything into one room keeps recall, loses precision
+    let rooms = sim::export::room_points(&world, 0.05);
+    let rg = tmp.path().join("rooms_gt.json");
+    sim::export::write_room_points(&rg, &rooms).unwrap();
+    let v = run_json(&[
+        "eval",
+        "rooms",
+        "--gt",
+        rg.to_str().unwrap(),
+        "--pred",
+        rg.to_str().unwrap(),
+    ]);
+    assert!((v["precision"].as_f64().unwrap() - 1.0).abs() < 1e-9, "{v}");
+    assert!((v["recall"].as_f64().unwrap() - 1.0).abs() < 1e-9, "{v}");
+    let all: Vec<[f64; 3]> = rooms.iter().flat_map(|r| r.points.clone()).collect();
+    let merged = serde_json::json!([{ "id": 0, "label": "all", "points": all }]);
+    let rp = tmp.path().join("rooms_pred.json");
+    std::fs::write(&rp, merged.to_string()).unwrap();
+    let v = run_json(&[
+        "eval",
+        "rooms",
+        "--gt",
+        rg.to_str().unwrap(),
+        "--pred",
+        rp.to_str().unwrap(),
+    ]);
+    assert!((v["recall"].as_f64().unwrap() - 1.0).abs() < 1e-9, "{v}");
+    let largest = rooms.iter().map(|r| r.points.len()).max().unwrap() as f64;
+    let expect = largest / all.len() as f64;
+    assert!(
+        (v["precision"].as_f64().unwrap() - expect).abs() < 0.02,
+        "one merged room: precision {v} vs largest share {expect}"
+    );
+    // malformed input is a clear error
+    std::fs::write(&rp, "{\"rooms\": 3}").unwrap();
+    let e = run_json_err(&[
+        "eval",
+        "rooms",
+        "--gt",
+        rg.to_str().unwrap(),
+        "--pred",
+        rp.to_str().unwrap(),
+    ]);
+    assert!(e.contains("rooms_pred.json"), "{e}");
+}
+
+#[test]
+fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
+    let tmp = tempfile::tempdir().unwrap();
+    let world = sim::World::generate(&sim::WorldParams::default()).unwrap();
+    let tp = sim::TrajectoryParams::default();
+    let poses = world.trajectory(&tp).unwrap();
+    let k = sim::Intrinsics::default();
+    let tum = tmp.path().join("tum");
+    let n = foundit::sim_source::write_tum_sequence(&world, &k, &poses[..FRAMES], 1, &tum).unwrap();
+    assert_eq!(n, FRAMES);
+    let labels = LabelSource::default();
+    let models = ModelsFile {
+        sim: Some(commands::SimModelSpec {
+            seed: 0,
+            labels: LabelChoice::Hashing,
+            posed: true,
+        }),
+        onnx: None,
+    };
+    let base = MapOptions {
+        format: InputFormat::Sim,
+        input: None,
+        out: tmp.path().join("sim-posed"),
+        config: None,
+        models: Some(models.clone()),
+        seed: 0,
+        labels: LabelChoice::Hashing,
+        frames: Some(FRAMES),
+        max_submaps: None,
+    };
+    let a = commands::map(&base, &labels, |_| {}, || false).unwrap();
+    let from_tum = MapOptions {
+        format: InputFormat::Tum,
+        input: Some(tum.clone()),
+        out: tmp.path().join("tum-map"),
+        ..base.clone()
+    };
+    let b = commands::map(&from_tum, &labels, |_| {}, || false).unwrap();
+    assert_eq!(a["keyframes"], b["keyframes"], "{a} vs {b}");
+    assert_eq!(a["submaps"], b["submaps"]);
+    let (ma, mb) = (
+        foundit::Mapper::open(&base.out).unwrap(),
+        foundit::Mapper::open(&from_tum.out).unwrap(),
+    );
+    let fa: Vec<usize> = ma.keyframes().iter().map(|k| k.frame_index).collect();
+    let fb: Vec<usize> = mb.keyframes().iter().map(|k| k.frame_index).collect();
+    assert_eq!(fa, fb, "same images, same keyframes");
+    // Depth differs only by TUM's 0.2 mm quantization, but that tilts each submap's fitted ground
+    // plane by a hair and with it the tile grid, so tiles differ one by one: compare the floor
+    // they cover (tile footprints rasterized at 5 cm), IoU >= 0.85.
+    let cover = |m: &foundit::Mapper| -> std::collections::HashSet<(i64, i64)> {
+        let half = m.config().places.tile_size / 2.0;
+        let mut set = std::collections::HashSet::new();
+        for p in m.places().graph().node_weights() {
+            let (x0, x1) = (
+                ((p.centre.x - half) / 0.05).round() as i64,
+                ((p.centre.x + half) / 0.05).round() as i64,
+            );
+            let (y0, y1) = (
+                ((p.centre.y - half) / 0.05).round() as i64,
+                ((p.centre.y + half) / 0.05).round() as i64,
+            );
+            for i in x0..x1 {
+                for j in y0..y1 {
+                    set.insert((i, j));
+                }
+            }
+        }
+        set
+    };
+    let (ca, cb) = (cover(&ma), cover(&mb));
+    let iou = ca.intersection(&cb).count() as f64 / ca.union(&cb).count().max(1) as f64;
+    eprintln!(
+        "places: {} (sim) vs {} (TUM), covered-floor IoU {iou:.3}",
+        ma.places().len(),
+        mb.places().len()
+    );
+    assert!(!ca.is_empty() && iou >= 0.85, "covered-floor IoU {iou}");
+    // and an object query finds the same boxes within 2 cm
+    let qa = commands::query(&base.out, "sofa", &labels, None).unwrap();
+    let qb = commands::query(&from_tum.out, "sofa", &labels, None).unwrap();
+    assert_eq!(qa["status"], qb["status"]);
+    let ia = qa["instances"].as_array().unwrap();
+    let ib = qb["instances"].as_array().unwrap();
+    assert_eq!(ia.len(), ib.len());
+    for (x, y) in ia.iter().zip(ib) {
+        for d in 0..3 {
+            let (p, q) = (
+                x["box"]["center"][d].as_f64().unwrap(),
+                y["box"]["center"][d].as_f64().unwrap(),
+            );
+            assert!((p - q).abs() < 0.02, "box centres {p} vs {q}");
+        }
+    }
+}

@@ -1,0 +1,70 @@
+//! Loop closure on the simulated apartment: the camera walks a stretch of the trajectory and comes
+//! back along it, so the second half revisits the first. Retrieval by image embedding, geometric
+//! verification on the GFM oracle's pair output and robust SL(4) factors must find the revisits,
+//! and the optimized map must be closer to the ground truth than the open chain.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is a failed test
+
+use foundit::commands::SimWorld;
+use foundit::demo::trajectory_alignment;
+use foundit::sim_source::{PoseBook, SimRun};
+use foundit::{Anchoring, Config, Mapper};
+use sim::{EncoderOracle, GfmOracle, GfmParams, HashingEmbedder, LabelEmbedder};
+
+fn run(
+    poses: &[sim::TrajectoryPose],
+    sw: &SimWorld,
+    loops: usize,
+) -> (Mapper, f64, tempfile::TempDir) {
+    let labels = HashingEmbedder::new(HashingEmbedder::DEFAULT_DIM).unwrap();
+    let gfm = GfmOracle::new(GfmParams::default()).unwrap();
+    let encoder = EncoderOracle::new(labels.clone(), foundit::demo::demo_encoder_params(0));
+    let mut config = Config::default();
+    config.mapping.camera_height_m = sw.camera_height;
+    config.graph.loops_per_submap = loops;
+    let dir = tempfile::tempdir().unwrap();
+    let mut mapper =
+        Mapper::create(config, Anchoring::Projective, dir.path(), labels.dim()).unwrap();
+    let run = SimRun {
+        world: &sw.world,
+        intrinsics: sw.intrinsics,
+        poses,
+        gfm: Some(&gfm),
+        encoder: &encoder,
+        pose_book: PoseBook::default(),
+    };
+    run.run(&mut mapper, |_, _| {}).unwrap();
+    let (_, report) = trajectory_alignment(&mapper).unwrap();
+    (mapper, report.ate_rmse_m, dir)
+}
+
+#[test]
+fn revisits_are_closed_and_reduce_trajectory_error() {
+    let sw = SimWorld::new(0).unwrap();
+    let out = &sw.poses[..200];
+    let mut there_and_back: Vec<sim::TrajectoryPose> = out.to_vec();
+    there_and_back.extend(out.iter().rev().cloned());
+    let (open, ate_open, _d1) = run(&there_and_back, &sw, 0);
+    assert!(open.loop_closures().is_empty());
+    let (closed, ate_closed, _d2) = run(&there_and_back, &sw, 2);
+    let loops = closed.loop_closures();
+    eprintln!(
+        "ATE open chain {ate_open:.4} m, with {} loop closures {ate_closed:.4} m",
+        loops.len()
+    );
+    assert!(
+        !loops.is_empty(),
+        "no loop closed on a path that retraces itself"
+    );
+    for l in loops {
+        assert!(l.old_submap + 1 < l.new_submap);
+        assert!(l.overlap >= closed.config().graph.loop_min_inlier_ratio);
+    }
+    assert!(
+        ate_closed < ate_open,
+        "loop closures must reduce the error: {ate_closed} vs {ate_open}"
+    );
+    // the map (factors, loops) survives a reopen
+    let again = Mapper::open(closed.root()).unwrap();
+    assert_eq!(again.loop_closures().len(), loops.len());
+}
