@@ -29,6 +29,16 @@ pub enum GfmError {
         "execution provider {0} is not compiled in (enable the cargo feature of the same name)"
     )]
     ProviderUnavailable(&'static str),
+    /// An execution provider that is compiled in but that the loaded ONNX Runtime library does not
+    /// offer (a CPU-only build, missing CUDA/TensorRT libraries, no device), with
+    /// [`crate::runtime::ProviderFallback::Error`].
+    #[error("execution provider {provider} is not available: {reason}")]
+    ProviderNotAvailable {
+        /// `cuda` or `tensorrt`.
+        provider: &'static str,
+        /// What ONNX Runtime reported.
+        reason: String,
+    },
     /// An error reported by ONNX Runtime.
     #[error("ONNX Runtime: {0}")]
     Ort(String),

@@ -9,7 +9,10 @@
 //! * [`runtime`]: `ort` with `load-dynamic` ([`Runtime::new`] loads `libonnxruntime.so` from
 //!   [`RuntimeConfig::library_path`] or `ORT_DYLIB_PATH`; a missing or wrong library is a
 //!   [`GfmError`], never a panic), execution providers (CPU; CUDA/TensorRT with the cargo features
-//!   `cuda`/`tensorrt`), threads, session reuse, manifest validation on load.
+//!   `cuda`/`tensorrt`, chosen by [`RuntimeConfig::execution_providers`] or
+//!   `RuntimeConfig::cpu().with_cuda(0).with_tensorrt(0)`; a provider the loaded library lacks is
+//!   dropped with a warning, or is [`GfmError::ProviderNotAvailable`] under
+//!   [`ProviderFallback::Error`]), threads, session reuse, manifest validation on load.
 //! * [`geometric`]: VGGT preprocessing (width 518, height a multiple of 14), 9-D pose decoding
 //!   `f_y = (H/2)/tan(fov_h/2)`, `f_x = (W/2)/tan(fov_w/2)`, camera_from_world extrinsics, tokens
 //!   `[S, P, C]` of any layers, results mapped back to the original image size.
@@ -54,4 +57,6 @@ pub mod segmenter;
 pub use error::{GfmError, Result};
 pub use image::{GrayImage, RgbImage};
 pub use manifest::{ModelFamily, ModelManifest};
-pub use runtime::{ExecutionProvider, InputTensor, Model, Runtime, RuntimeConfig};
+pub use runtime::{
+    ExecutionProvider, InputTensor, Model, ProviderFallback, Runtime, RuntimeConfig,
+};

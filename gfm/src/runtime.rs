@@ -37,8 +37,35 @@ pub enum ExecutionProvider {
     },
 }
 
+/// What to do when a requested GPU provider is compiled in but the loaded library cannot use it
+/// (a CPU-only `libonnxruntime`, missing CUDA/TensorRT libraries, no device).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ProviderFallback {
+    /// Drop that provider with a warning on stderr (also kept in [`Runtime::provider_warnings`]) and go
+    /// on with the next one, CPU last. Registration failures at session creation are likewise
+    /// logged by ONNX Runtime and fall through to the next provider.
+    #[default]
+    Cpu,
+    /// Fail with [`GfmError::ProviderNotAvailable`], both when the library lacks the provider and when
+    /// registering it on a session fails.
+    Error,
+}
+
+impl ExecutionProvider {
+    /// The provider's short name (`cpu`, `cuda`, `tensorrt`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            ExecutionProvider::Cpu => "cpu",
+            ExecutionProvider::Cuda { .. } => "cuda",
+            ExecutionProvider::TensorRt { .. } => "tensorrt",
+        }
+    }
+}
+
 /// Runtime configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct RuntimeConfig {
     /// Path of `libonnxruntime.so`; `None` reads [`ORT_DYLIB_ENV`].
     pub library_path: Option<PathBuf>,
@@ -50,6 +77,37 @@ pub struct RuntimeConfig {
     pub inter_threads: usize,
     /// Full graph optimizations (`true`, default) or basic ones only.
     pub optimize: bool,
+    /// What happens when a requested GPU provider is unavailable at run time (default: warn and fall
+    /// back). A provider whose cargo feature is off is always [`GfmError::ProviderUnavailable`].
+    pub provider_fallback: ProviderFallback,
+}
+
+impl RuntimeConfig {
+    /// CPU only, with the library from `ORT_DYLIB_PATH`.
+    pub fn cpu() -> Self {
+        Self::default()
+    }
+
+    /// Prefers CUDA on `device_id`, then CPU (needs the `cuda` feature and a CUDA build of the library).
+    pub fn with_cuda(mut self, device_id: i32) -> Self {
+        self.execution_providers
+            .insert(0, ExecutionProvider::Cuda { device_id });
+        self
+    }
+
+    /// Prefers TensorRT on `device_id` (needs the `tensorrt` feature), then what was configured before
+    /// (`RuntimeConfig::cpu().with_cuda(0).with_tensorrt(0)` tries TensorRT, CUDA, CPU).
+    pub fn with_tensorrt(mut self, device_id: i32) -> Self {
+        self.execution_providers
+            .insert(0, ExecutionProvider::TensorRt { device_id });
+        self
+    }
+
+    /// Sets the [`ProviderFallback`] policy.
+    pub fn with_provider_fallback(mut self, fallback: ProviderFallback) -> Self {
+        self.provider_fallback = fallback;
+        self
+    }
 }
 
 impl Default for RuntimeConfig {
@@ -60,6 +118,7 @@ impl Default for RuntimeConfig {
             intra_threads: 0,
             inter_threads: 0,
             optimize: true,
+            provider_fallback: ProviderFallback::Cpu,
         }
     }
 }
@@ -73,6 +132,9 @@ pub struct Runtime {
     config: RuntimeConfig,
     environment: ort::environment::Environment,
     library: PathBuf,
+    /// The requested providers the loaded library offers, in order (CPU last).
+    active: Vec<ExecutionProvider>,
+    warnings: Vec<String>,
     models: Mutex<HashMap<PathBuf, Arc<Model>>>,
 }
 
@@ -81,6 +143,7 @@ impl std::fmt::Debug for Runtime {
         f.debug_struct("Runtime")
             .field("config", &self.config)
             .field("library", &self.library)
+            .field("active", &self.active)
             .finish()
     }
 }
@@ -110,10 +173,13 @@ impl Runtime {
             .lock()
             .map_err(|_| GfmError::Ort("environment lock poisoned".into()))?;
         if let Some((env, lib)) = guard.as_ref() {
+            let (active, warnings) = resolve_providers(&config)?;
             return Ok(Self {
                 config,
                 environment: env.clone(),
                 library: lib.clone(),
+                active,
+                warnings,
                 models: Mutex::default(),
             });
         }
@@ -127,12 +193,25 @@ impl Runtime {
         })?;
         let environment = builder.with_name("gfm").build()?;
         *guard = Some((environment.clone(), path.clone()));
+        let (active, warnings) = resolve_providers(&config)?;
         Ok(Self {
             config,
             environment,
             library: path,
+            active,
+            warnings,
             models: Mutex::default(),
         })
+    }
+
+    /// The providers sessions register, in order: the requested ones the library offers, then CPU.
+    pub fn active_providers(&self) -> &[ExecutionProvider] {
+        &self.active
+    }
+
+    /// Warnings about requested providers that were dropped (see [`ProviderFallback::Cpu`]).
+    pub fn provider_warnings(&self) -> &[String] {
+        &self.warnings
     }
 
     /// The library file actually in use.
@@ -165,9 +244,20 @@ impl Runtime {
         if self.config.inter_threads > 0 {
             b = b.with_inter_threads(self.config.inter_threads)?;
         }
-        let eps = build_providers(&self.config.execution_providers)?;
+        let strict = self.config.provider_fallback == ProviderFallback::Error;
+        let eps = build_providers(&self.active, strict)?;
         if !eps.is_empty() {
-            b = b.with_execution_providers(eps)?;
+            b = b.with_execution_providers(eps).map_err(|e| {
+                let provider = self
+                    .active
+                    .iter()
+                    .find(|p| **p != ExecutionProvider::Cpu)
+                    .map_or("cpu", ExecutionProvider::name);
+                GfmError::ProviderNotAvailable {
+                    provider,
+                    reason: e.to_string(),
+                }
+            })?;
         }
         Ok(b.commit_from_file(onnx)?)
     }
@@ -223,26 +313,86 @@ fn check_provider_compiled(ep: ExecutionProvider) -> Result<()> {
     }
 }
 
-fn build_providers(eps: &[ExecutionProvider]) -> Result<Vec<ort::ep::ExecutionProviderDispatch>> {
+/// Whether the loaded library offers `ep` (`Err` with ONNX Runtime's message when it cannot tell).
+fn provider_available(ep: ExecutionProvider) -> std::result::Result<bool, String> {
+    #[cfg(any(feature = "cuda", feature = "tensorrt"))]
+    use ort::ep::ExecutionProvider as _;
+    match ep {
+        ExecutionProvider::Cpu => Ok(true),
+        #[cfg(feature = "cuda")]
+        ExecutionProvider::Cuda { .. } => ort::ep::CUDA::is_available().map_err(|e| e.to_string()),
+        #[cfg(feature = "tensorrt")]
+        ExecutionProvider::TensorRt { .. } => {
+            ort::ep::TensorRT::is_available().map_err(|e| e.to_string())
+        }
+        #[allow(unreachable_patterns)]
+        _ => Ok(false),
+    }
+}
+
+/// The requested providers the library offers (CPU appended when missing), applying the fallback
+/// policy to the others; returns them and the warnings issued.
+fn resolve_providers(config: &RuntimeConfig) -> Result<(Vec<ExecutionProvider>, Vec<String>)> {
+    let mut active = Vec::new();
+    let mut warnings = Vec::new();
+    for &ep in &config.execution_providers {
+        check_provider_compiled(ep)?;
+        let reason = match provider_available(ep) {
+            Ok(true) => {
+                if !active.contains(&ep) {
+                    active.push(ep);
+                }
+                continue;
+            }
+            Ok(false) => "the loaded ONNX Runtime library does not include it".to_string(),
+            Err(e) => e,
+        };
+        if config.provider_fallback == ProviderFallback::Error {
+            return Err(GfmError::ProviderNotAvailable {
+                provider: ep.name(),
+                reason,
+            });
+        }
+        let w = format!(
+            "execution provider {} requested but unavailable ({reason}); using the next one",
+            ep.name()
+        );
+        eprintln!("gfm: warning: {w}");
+        warnings.push(w);
+    }
+    if !active.contains(&ExecutionProvider::Cpu) {
+        active.push(ExecutionProvider::Cpu);
+    }
+    Ok((active, warnings))
+}
+
+fn build_providers(
+    eps: &[ExecutionProvider],
+    strict: bool,
+) -> Result<Vec<ort::ep::ExecutionProviderDispatch>> {
     let mut out = Vec::new();
     for ep in eps {
-        match *ep {
-            ExecutionProvider::Cpu => out.push(ort::ep::CPU::default().build()),
+        let dispatch = match *ep {
+            ExecutionProvider::Cpu => ort::ep::CPU::default().build(),
             #[cfg(feature = "cuda")]
             ExecutionProvider::Cuda { device_id } => {
-                out.push(ort::ep::CUDA::default().with_device_id(device_id).build())
+                ort::ep::CUDA::default().with_device_id(device_id).build()
             }
             #[cfg(feature = "tensorrt")]
-            ExecutionProvider::TensorRt { device_id } => out.push(
-                ort::ep::TensorRT::default()
-                    .with_device_id(device_id)
-                    .build(),
-            ),
+            ExecutionProvider::TensorRt { device_id } => ort::ep::TensorRT::default()
+                .with_device_id(device_id)
+                .build(),
             #[allow(unreachable_patterns)]
             other => {
                 check_provider_compiled(other)?;
+                continue;
             }
-        }
+        };
+        out.push(if strict && *ep != ExecutionProvider::Cpu {
+            dispatch.error_on_failure()
+        } else {
+            dispatch
+        });
     }
     Ok(out)
 }

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use gfm::{ExecutionProvider, GfmError, Runtime, RuntimeConfig};
+use gfm::{GfmError, Runtime, RuntimeConfig};
 
 #[test]
 fn missing_wrong_then_right_library() {
@@ -28,7 +28,7 @@ fn missing_wrong_then_right_library() {
     #[cfg(not(feature = "cuda"))]
     {
         let c = RuntimeConfig {
-            execution_providers: vec![ExecutionProvider::Cuda { device_id: 0 }],
+            execution_providers: vec![gfm::ExecutionProvider::Cuda { device_id: 0 }],
             ..cfg(PathBuf::new())
         };
         assert!(matches!(
