@@ -246,24 +246,35 @@ fn taps(n_in: usize, n_out: usize) -> Vec<(usize, usize, f64)> {
         .collect()
 }
 
-/// Bilinear resize of single-channel frames `[b, h, w]` to `[b, out_h, out_w]` (same values as
-/// candle's `upsample_bilinear2d(out_h, out_w, false)`, computed in `f64` per output pixel).
+/// Bilinear resize of single-channel frames `[b, h, w]` to `[b, out_h, out_w]` (the values of
+/// candle's `upsample_bilinear2d(out_h, out_w, false)` to float rounding), separable: each input row
+/// is interpolated along x once, then output rows blend two of those.
 pub(crate) fn resize_bilinear(x: &Map, out_h: usize, out_w: usize) -> Vec<f32> {
     let (h, w) = (x.h, x.w);
     let th = taps(h, out_h);
-    let tw = taps(w, out_w);
+    let tw: Vec<(usize, usize, f32)> = taps(w, out_w)
+        .into_iter()
+        .map(|(a, b, t)| (a, b, t as f32))
+        .collect();
     let mut out = vec![0.0f32; x.b * out_h * out_w];
-    out.par_chunks_mut(out_w)
-        .enumerate()
-        .for_each(|(row, dst)| {
-            let (b, oy) = (row / out_h, row % out_h);
-            let (y0, y1, wy) = th[oy];
-            let r0 = &x.data[(b * h + y0) * w..(b * h + y0 + 1) * w];
-            let r1 = &x.data[(b * h + y1) * w..(b * h + y1 + 1) * w];
-            for (d, &(x0, x1, wx)) in dst.iter_mut().zip(&tw) {
-                let top = f64::from(r0[x0]) * (1.0 - wx) + f64::from(r0[x1]) * wx;
-                let bottom = f64::from(r1[x0]) * (1.0 - wx) + f64::from(r1[x1]) * wx;
-                *d = (top * (1.0 - wy) + bottom * wy) as f32;
+    out.par_chunks_mut(out_h * out_w)
+        .zip(x.data.par_chunks(h * w))
+        .for_each(|(dst, src)| {
+            let mut rows = vec![0.0f32; h * out_w];
+            for (r, s) in rows.chunks_exact_mut(out_w).zip(src.chunks_exact(w)) {
+                for (d, &(x0, x1, t)) in r.iter_mut().zip(&tw) {
+                    *d = s[x0] * (1.0 - t) + s[x1] * t;
+                }
+            }
+            for (d, &(y0, y1, t)) in dst.chunks_exact_mut(out_w).zip(&th) {
+                let t = t as f32;
+                let (r0, r1) = (
+                    &rows[y0 * out_w..(y0 + 1) * out_w],
+                    &rows[y1 * out_w..(y1 + 1) * out_w],
+                );
+                for ((v, &a), &b) in d.iter_mut().zip(r0).zip(r1) {
+                    *v = a * (1.0 - t) + b * t;
+                }
             }
         });
     out
