@@ -8,7 +8,7 @@ use petgraph::visit::{EdgeRef, IntoEdgeReferences};
 use serde::{Deserialize, Serialize};
 
 use crate::plane::Plane;
-use crate::tiles::{LocalTile, tile_submap};
+use crate::tiles::{BlockedMap, LocalTile, tile_submap};
 use crate::transform::{TileFrame, map_frame, validate};
 use crate::{Params, Place, PlaceId, PlacesError, SubmapId, SubmapObservation, UpdateSummary};
 
@@ -33,6 +33,12 @@ pub(crate) struct SubmapRecord {
     pub plane: Plane,
     pub scale: f64,
     pub tiles: Vec<TileRecord>,
+    /// Obstacle evidence (submap frame) that edges must not cross.
+    #[serde(default)]
+    pub blocked: BlockedMap,
+    /// `submap_from_world` (inverse of `world_from_submap`), for the blocked test.
+    #[serde(skip)]
+    pub submap_from_world: Option<Matrix4<f64>>,
 }
 
 /// A candidate tile as seen from outside (for metrics and visualization).
@@ -337,6 +343,8 @@ impl PlacesLayer {
             plane: tiling.plane,
             scale: tiling.scale,
             tiles,
+            blocked: tiling.blocked,
+            submap_from_world: obs.world_from_submap.try_inverse(),
         });
         self.order.insert(id, order);
         let mut summary = self.reconcile(&changed, &[], &touched);
@@ -377,6 +385,7 @@ impl PlacesLayer {
         let mut touched = Vec::new();
         for (o, h, frames) in staged {
             self.submaps[o].world_from_submap = h;
+            self.submaps[o].submap_from_world = h.try_inverse();
             for (i, f) in frames.into_iter().enumerate() {
                 let r = pack(o, i);
                 let old = self.submaps[o].tiles[i].world.centre;
@@ -426,25 +435,78 @@ impl PlacesLayer {
         self.params.edge_factor * self.params.tile_size
     }
 
-    /// Whether `t` survives pruning: no earlier kept tile on its level overlaps it by more than
-    /// `overlap_max` of a tile's area.
+    /// Whether `t` survives pruning: at most `overlap_max` of its area is covered by the union of the
+    /// earlier kept tiles of earlier submaps on its level (area measured on an 8 x 8 grid of sample
+    /// points of the tile). A submap's own tiles were placed together and never prune each other.
     fn keeps(&self, t: TileRef) -> bool {
         let me = self.tile(t).world;
+        let n = self.params.tile_size;
+        let max = self.params.overlap_max;
+        let mut others: Vec<&TileFrame> = Vec::new();
         let mut keep = true;
         self.hash.query(&me.centre, self.overlap_radius(), |r| {
-            if keep && r < t && self.tile(r).node.is_some() {
+            if keep && r < t && (r >> 32) != (t >> 32) && self.tile(r).node.is_some() {
                 let other = &self.tile(r).world;
-                if same_level(other, &me, self.params.step_height)
-                    && overlap(other, &me, self.params.tile_size) > self.params.overlap_max
-                {
-                    keep = false;
+                if same_level(other, &me, self.params.step_height) {
+                    let ov = overlap(other, &me, n);
+                    if ov > max {
+                        keep = false;
+                    } else if ov > 0.0 {
+                        others.push(other);
+                    }
                 }
             }
         });
-        keep
+        if !keep || others.is_empty() {
+            return keep;
+        }
+        const K: usize = 8;
+        let allowed = (max * (K * K) as f64).floor() as usize;
+        let half = 0.5 * n;
+        let mut covered = 0usize;
+        for i in 0..K {
+            for j in 0..K {
+                let a = ((i as f64 + 0.5) / K as f64 - 0.5) * n;
+                let b = ((j as f64 + 0.5) / K as f64 - 0.5) * n;
+                let p = me.centre + me.u.into_inner() * a + me.v.into_inner() * b;
+                let hit = others.iter().any(|o| {
+                    let q = p - o.centre;
+                    q.dot(&o.u).abs() <= half && q.dot(&o.v).abs() <= half
+                });
+                if hit {
+                    covered += 1;
+                    if covered > allowed {
+                        return false;
+                    }
+                }
+            }
+        }
+        true
     }
 
     /// Edge criterion (symmetric in `a`, `b`).
+    /// Whether the segment between two world points crosses a blocked cell of submap `o`.
+    fn crosses_blocked(&self, o: usize, p: &Point3<f64>, q: &Point3<f64>) -> bool {
+        let s = &self.submaps[o];
+        if s.blocked.levels.is_empty() {
+            return false;
+        }
+        let inv = match s.submap_from_world {
+            Some(m) => m,
+            None => match s.world_from_submap.try_inverse() {
+                Some(m) => m,
+                None => return false,
+            },
+        };
+        let step = 0.5 * s.blocked.cell * s.scale;
+        let k = ((q - p).norm() / step).ceil().clamp(1.0, 4096.0) as usize;
+        (0..=k).any(|i| {
+            let x = p + (q - p) * (i as f64 / k as f64);
+            let h = inv * x.to_homogeneous();
+            h.w > 0.0 && s.blocked.blocked(&Point3::from(h.xyz() / h.w))
+        })
+    }
+
     fn edge_length(&self, a: &TileFrame, b: &TileFrame) -> Option<f64> {
         let d = (b.centre - a.centre).norm();
         if d.is_nan() || d >= self.edge_radius() || !same_level(a, b, self.params.step_height) {
@@ -556,6 +618,8 @@ impl PlacesLayer {
                 let rb = self.tile(r);
                 if let Some(nb) = rb.node
                     && let Some(d) = self.edge_length(&a, &rb.world)
+                    && !self.crosses_blocked(unpack(t).0, &a.centre, &rb.world.centre)
+                    && !self.crosses_blocked(unpack(r).0, &a.centre, &rb.world.centre)
                 {
                     new_edges.push((na, nb, d));
                 }
@@ -575,6 +639,9 @@ impl PlacesLayer {
 
     /// Rebuilds the spatial hash from the records (after loading).
     pub(crate) fn rebuild_hash(&mut self) {
+        for s in &mut self.submaps {
+            s.submap_from_world = s.world_from_submap.try_inverse();
+        }
         let mut hash = SpatialHash::new(self.params.edge_factor * self.params.tile_size);
         for (o, s) in self.submaps.iter().enumerate() {
             for (i, t) in s.tiles.iter().enumerate() {

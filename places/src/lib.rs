@@ -9,18 +9,23 @@
 //!    `d = -n . x_bar`. Degenerate ground is a typed error ([`PlacesError::TooFewPoints`],
 //!    [`PlacesError::NoConsensus`], [`PlacesError::Collinear`]).
 //! 2. **Tiles** of side `n` ([`Params::tile_size`]) on the plane, in the submap frame (lengths converted by
-//!    the local scale `s = |det J_H|^(1/3)`): point `x` goes to tile
-//!    `(floor(a / n), floor(b / n))` with `a = (x - o) . u`, `b = (x - o) . v`, and to one of four
-//!    quadrants `floor(2a / n) mod 2, floor(2b / n) mod 2`. A tile is kept when all four quadrants hold
-//!    points and no non-ground point lies above it at a height in `(overhang_min, d_max]`
-//!    ([`Params::overhang_max`]). Each tile keeps its own height (the mean of its points), so ramps,
-//!    stairs and storeys keep their geometry.
-//! 3. **Merge**: tiles are mapped to the world; a tile is pruned when an earlier kept tile (priority =
-//!    submap integration order, then tile order) on the same level overlaps it by more than
-//!    [`Params::overlap_max`] of its area, with overlap `(1 - |du|/n)_+ (1 - |dv|/n)_+`.
+//!    the local scale `s = |det J_H|^(1/3)`), with axes aligned to the dominant direction of the
+//!    structure on the ground (Manhattan). The plane is rasterized in cells of `n / S`
+//!    ([`Params::placement_steps`]); a tile may sit at any multiple of a cell. A tile is *valid* when
+//!    each of its `B x B` blocks ([`Params::observed_blocks`]; `B = 2` are the paper's quadrants) holds
+//!    ground points and no non-ground point lies above it at a height in `(overhang_min, d_max]`
+//!    ([`Params::overhang_max`]; horizontal surfaces seen at grazing angles are closed first,
+//!    [`Params::flat_closing`]). Placement: the regular grid at the lattice phase with the most valid
+//!    tiles, then gap tiles flush against obstacles, each covering at least
+//!    [`Params::gap_fill_min_new`] of a tile of new floor (see `tiles.rs` for the formulas). Each tile
+//!    keeps its own height (the mean of its points), so ramps, stairs and storeys keep their geometry.
+//! 3. **Merge**: tiles are mapped to the world; a tile is pruned when more than
+//!    [`Params::overlap_max`] of its area is covered by the union of the kept tiles of earlier
+//!    submaps on the same level (priority = submap integration order, then tile order).
 //! 4. **Edges** join kept tiles with `|c_a - c_b| < 1.5 n` whose heights along the mean normal differ by
 //!    less than [`Params::step_height`] and whose connecting segment is supported by candidate tiles (no
-//!    edge through a wall between two submaps' grids). Weight = `|c_a - c_b|`.
+//!    edge through a wall between two submaps' grids) and that crosses no cell where either tile's
+//!    submap saw an obstacle. Weight = `|c_a - c_b|`.
 //! 5. **Deformation** ([`PlacesLayer::update_transforms`]): tiles are anchored to their submap; new
 //!    transforms move them; pruning is re-evaluated (in priority order, cascading) and edges re-formed
 //!    only near old and new tile positions (spatial hash). The result equals a from-scratch build.

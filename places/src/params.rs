@@ -9,6 +9,7 @@ use crate::{PlacesError, PlaneFitParams};
 /// The paper (Sec. III-C) gives no values for the tile side `n` or for `d_max`; the defaults below are
 /// ours, chosen for an indoor ground robot or a person walking.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Params {
     /// Tile side `n`. 0.5 m: about the footprint of a small ground robot or a person, so a tile is a
     /// meaningful "place" and a doorway (0.8 to 0.9 m) still holds one tile; a 10 x 10 m room is ~400
@@ -21,10 +22,13 @@ pub struct Params {
     /// Non-ground points lower than this above a tile do not block it. 0.05 m: below that a point is
     /// indistinguishable from the floor under GFM depth noise (mask-boundary pixels, cables, rugs).
     pub overhang_min: f64,
-    /// A new tile is pruned when it overlaps an earlier kept tile (of another submap, same level) by
-    /// more than this fraction of a tile's area. 0.5: a tile that overlaps more than half of an existing
-    /// one adds less than half a tile of new floor, so it is redundant; tiles that overlap less are kept
-    /// and fill gaps (wall margins) that the earlier grid missed.
+    /// A tile of a later submap is pruned when more than this fraction of its area is already covered
+    /// by the union of the kept tiles of earlier submaps on its level (measured on 8 x 8 sample points).
+    /// 0.9: such a tile adds less than a tenth of a tile of new floor. Measured on the default sim
+    /// world (issue 5 check): with 0.5 (adds at least half a tile) the union of tiles covers 84.5 %
+    /// of the traversable floor, with 0.75 88.4 %, with 0.9 90.2 %; the interior of the floor is
+    /// still deduplicated (a tile over an already tiled floor is ~100 % covered), the extra tiles
+    /// sit along obstacle edges that the earlier submaps' tiles left uncovered.
     pub overlap_max: f64,
     /// Two tiles are on the same level (may be joined by an edge, may prune each other) when their
     /// centres differ by less than this along the mean normal. 0.35 m: adjacent 0.5 m tiles on a standard
@@ -40,10 +44,52 @@ pub struct Params {
     pub level_spacing: f64,
     /// Points per quadrant a tile needs (paper: "points in all four quadrants"). 1 with dense masks.
     pub min_quadrant_points: u32,
+    /// Tiles may be placed at any multiple of `tile_size / placement_steps` (even, 2 to 64). 16
+    /// (3.1 cm with 0.5 m tiles): a fixed grid of side `n` leaves on average `n / 2` uncovered
+    /// along every wall and furniture edge (a tile that reaches under an obstacle is dropped), which
+    /// on the furnished sim floors is a quarter of the floor (71.8 % coverage with the fixed grid);
+    /// a tile placed in steps of `r` can lie within `r` of the first blocked cell of any straight
+    /// obstacle edge. Sim world coverage: 8 steps 88.3 %, 16 steps 90.2 %. Raster cells grow
+    /// quadratically with the steps. Halved automatically (down to 2) when a submap's ground would
+    /// need more than 2^21 cells.
+    pub placement_steps: u32,
+    /// A tile must hold at least `min_quadrant_points` ground points in each of `observed_blocks^2`
+    /// square blocks (2 = the paper's four quadrants; must divide `placement_steps`, else 2 is used).
+    /// 4: placement searches many offsets per tile, and with quadrants a tile could then reach up to
+    /// almost `n / 2` into unobserved ground (beyond the view, behind obstacles); with blocks of
+    /// `n / 4` it reaches less than `n / 4`, and sparse far-field ground (long-range depth, the least
+    /// reliable) makes no tiles until it is seen from closer.
+    pub observed_blocks: u32,
+    /// Horizontal surfaces above the floor (table tops, desks, beds: cells whose non-ground points
+    /// span at most 0.1 m in height) are closed, per 0.25 m height group, with this bridging
+    /// distance, so the whole surface blocks the floor below it. 0.6 m: a camera just above a table
+    /// sees its top at a grazing angle, as one or two lines of points that can lie ~0.6 m apart (at
+    /// 4 m, one pixel row spans 0.6 m of a top 0.15 m below the camera), while the floor under the
+    /// top is seen densely; without closing, tiles fit between the lines. Gaps narrower than this
+    /// between two surfaces of one height group are lost (passages between same-height furniture).
+    /// 0 disables it.
+    pub flat_closing: f64,
+    /// Before the block test, the raster of cells holding ground points is closed (dilated, then
+    /// eroded) by a square of this half-side, so sampling gaps between the scan lines of a distant
+    /// floor (up to twice this wide) count as observed, while the edge of the observed ground does
+    /// not move. 0.125 m (half an observed block).
+    pub observed_closing: f64,
+    /// Gap filling (see the crate docs): a tile off the regular grid is added only when it covers at
+    /// least this fraction of a tile's area not yet covered by the submap's tiles. 0.05 (a strip of
+    /// 2.5 cm along a 0.5 m tile): strips along walls and furniture are covered down to the placement
+    /// step; tiles that would add nothing are not created. Gap tiles sit only along obstacle edges.
+    /// Sim world coverage: 0.25 gives 87.5 %, 0.1 88.8 %, 0.05 90.2 % (with the other defaults).
+    pub gap_fill_min_new: f64,
+    /// Align each submap's tile axes with the dominant direction of the structure standing on the
+    /// ground (walls, furniture; Manhattan assumption), so tiles can lie flush against it. true: indoor
+    /// structure is mostly rectilinear; where no direction dominates the fallback axes are used.
+    pub align_to_structure: bool,
     /// An edge must be supported: the points at 3/8, 1/2 and 5/8 along it must lie inside some
     /// candidate tile (kept or pruned, any submap), enlarged by `support_tolerance * tile_size` per
-    /// side. This stops edges across thin walls between tiles of different submaps. 0.02: only absorbs
-    /// rounding and slight projective distortion (tiles of one grid touch exactly).
+    /// side. This stops edges across thin walls, between tiles that lie flush against both of its
+    /// sides. 0.001 (0.5 mm): only absorbs rounding (tiles of one submap share the placement lattice,
+    /// so neighbours touch or overlap exactly); flush tiles can come within a centimetre of each other
+    /// across a thin wall, so a larger tolerance would bridge it.
     pub support_tolerance: f64,
     /// Ground points farther than this from the ground centroid (in the plane) are ignored: they are
     /// far-field or mis-segmented points and would blow up the per-submap grid. 100 m.
@@ -59,12 +105,18 @@ impl Default for Params {
             tile_size: 0.5,
             overhang_max: 1.5,
             overhang_min: 0.05,
-            overlap_max: 0.5,
+            overlap_max: 0.9,
             step_height: 0.35,
             edge_factor: 1.5,
             level_spacing: 2.0,
             min_quadrant_points: 1,
-            support_tolerance: 0.02,
+            placement_steps: 16,
+            observed_blocks: 4,
+            flat_closing: 0.6,
+            observed_closing: 0.125,
+            gap_fill_min_new: 0.05,
+            align_to_structure: true,
+            support_tolerance: 0.001,
             max_extent: 100.0,
             plane: PlaneFitParams::default(),
         }
@@ -108,6 +160,32 @@ impl Params {
                 name: "overlap_max",
                 reason: format!("must be in [0, 1), got {}", self.overlap_max),
             });
+        }
+        if !(2..=64).contains(&self.placement_steps) || !self.placement_steps.is_multiple_of(2) {
+            return Err(PlacesError::InvalidParams {
+                name: "placement_steps",
+                reason: format!("must be even and in [2, 64], got {}", self.placement_steps),
+            });
+        }
+        if !(self.gap_fill_min_new.is_finite()
+            && self.gap_fill_min_new > 0.0
+            && self.gap_fill_min_new <= 1.0)
+        {
+            return Err(PlacesError::InvalidParams {
+                name: "gap_fill_min_new",
+                reason: format!("must be in (0, 1], got {}", self.gap_fill_min_new),
+            });
+        }
+        for (name, v) in [
+            ("flat_closing", self.flat_closing),
+            ("observed_closing", self.observed_closing),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(PlacesError::InvalidParams {
+                    name,
+                    reason: format!("must be finite and >= 0, got {v}"),
+                });
+            }
         }
         if !(self.support_tolerance.is_finite() && self.support_tolerance >= 0.0) {
             return Err(PlacesError::InvalidParams {

@@ -41,28 +41,53 @@ fn quadrant_and_overhang_filters() {
             .any(|c| (c.x - 0.75).abs() < 0.3 && (c.y - 3.25).abs() < 0.3),
         "rug blocked"
     );
-    // area: 24 m^2 = 96 tiles at most; grid origin is the centroid so boundary tiles may be partial
+    // area: 24 m^2 = 96 grid tiles; gap tiles (placed off the grid, flush against the floor's edges
+    // and the table) add at most a strip's worth each, so the count stays well below twice that,
+    // and the union of the tiles covers nearly all of the floor outside the table's footprint.
     assert!(
-        tiles.len() > 60 && tiles.len() <= 96,
+        tiles.len() > 60 && tiles.len() <= 2 * 96,
         "{} tiles",
         tiles.len()
     );
+    let (mut free, mut covered) = (0, 0);
+    for i in 0..120 {
+        for j in 0..80 {
+            let (x, y) = (i as f64 * 0.05 + 0.025, j as f64 * 0.05 + 0.025);
+            if (2.0..3.0).contains(&x) && (1.0..2.0).contains(&y) {
+                continue;
+            }
+            free += 1;
+            covered += usize::from(
+                tiles
+                    .iter()
+                    .any(|c| (c.x - x).abs() <= n / 2.0 && (c.y - y).abs() <= n / 2.0),
+            );
+        }
+    }
+    let coverage = covered as f64 / free as f64;
+    assert!(coverage > 0.95, "coverage {coverage}");
     // heights: on the floor
     assert!(tiles.iter().all(|c| c.z.abs() < 1e-9));
     // keyframe counts: a tile of 0.5 m at 0.05 m spacing has 100 points
-    let p = layer.places().next().unwrap();
+    // (a tile well inside the floor, away from its edges and the table)
+    let p = layer
+        .places()
+        .find(|p| (0.5..1.5).contains(&p.centre.x) && (0.5..1.5).contains(&p.centre.y))
+        .unwrap();
     assert_eq!(p.keyframes.iter().map(|k| k.points).sum::<u32>(), 100);
 }
 
 #[test]
 fn partially_observed_tile_is_dropped() {
-    // Floor only in x < 1.1: the tile column [1.0, 1.5) (grid aligned to the centroid) is partial.
+    // Floor only in x < 1.1. Every n/4 block of a tile must hold ground points
+    // (`Params::observed_blocks` = 4), so no tile reaches n/4 or more beyond the observed floor
+    // (placement is not tied to a fixed grid: a tile may end anywhere on the n/16 lattice).
     let mut s = Scene::default();
     s.floor((0.0, 1.1), (0.0, 2.0), 0.0, 0.01);
     let layer = single(&s, Matrix4::identity());
     for p in layer.places() {
         assert!(
-            p.centre.x + 0.25 <= 1.1 + 1e-9,
+            p.centre.x + 0.25 < 1.1 + 0.125,
             "partial tile kept at {}",
             p.centre
         );

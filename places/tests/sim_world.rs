@@ -255,11 +255,8 @@ fn sim_world_places() {
         path_len,
     );
     assert!(route.path().is_some(), "no path between the rooms");
-    // ISSUE TARGET NOT MET: the issue asks for >= 90 % coverage. With the default 0.5 m tiles the
-    // union covers ~72 % (0.25 m tiles: ~83 %): a tile is dropped whenever a wall or furniture point
-    // lies above any part of it, which loses a strip of ~n/2 along every wall and obstacle edge. The
-    // assertion below is a regression floor at the measured value, not the issue's target.
-    assert!(coverage >= 0.70, "coverage {coverage}");
+    // Issue 5 target: >= 90 % of the traversable floor covered, <= 2 % of tile area off it.
+    assert!(coverage >= 0.90, "coverage {coverage}");
     assert!(bad_frac <= 0.02, "non-traversable tile area {bad_frac}");
     assert!(rooms_ok, "a room is not connected: {room_report:?}");
     assert_eq!(off, 0, "path leaves traversable ground");
