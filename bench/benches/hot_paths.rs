@@ -98,7 +98,7 @@ fn places(c: &mut Criterion) {
 
 fn memory(c: &mut Criterion) {
     let pts = inputs::object_cloud(20_000, 6);
-    let dir = tempfile::tempdir().unwrap();
+    let dir = tempfile::tempdir_in(inputs::store_parent(&std::env::temp_dir())).unwrap();
     let (mut mem, q) = inputs::keyframe_store(dir.path(), 10_000, 1024).unwrap();
     let text = FixedText(q);
     let up = Vector3::z();

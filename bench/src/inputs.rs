@@ -461,6 +461,19 @@ pub fn keyframe_store(
     Ok((memory::ObjectMemory::new(s, QueryConfig::default()), q))
 }
 
+/// Where to build a throw-away keyframe store: `/dev/shm` (tmpfs) when it exists, else
+/// `fallback`. On this machine's disk, creating 100k keyframe folders takes many minutes
+/// (metadata-bound); on tmpfs seconds. The store's files are then read from RAM, as the page
+/// cache would serve them on a warm machine.
+pub fn store_parent(fallback: &Path) -> PathBuf {
+    let shm = Path::new("/dev/shm");
+    if shm.is_dir() {
+        shm.to_path_buf()
+    } else {
+        fallback.to_path_buf()
+    }
+}
+
 /// gtsam's data folder (`<site-packages>/gtsam/Data`), asked of the venv's Python.
 pub fn gtsam_data_dir() -> Result<PathBuf> {
     let out = Command::new(python())

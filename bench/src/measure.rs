@@ -273,7 +273,9 @@ pub fn run_case(case: &str, size: usize, reps: usize, dir: &Path) -> Result<Meas
             t
         }
         "object_query" => {
-            let tmp = tempfile::tempdir_in(dir)?;
+            let base = inputs::store_parent(dir);
+            let tmp = tempfile::tempdir_in(&base)?;
+            info.insert("store_on".into(), json!(base.display().to_string()));
             let t_build = Instant::now();
             let (mut mem, q) = inputs::keyframe_store(tmp.path(), size, 1024)?;
             info.insert(

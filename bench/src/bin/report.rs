@@ -604,7 +604,7 @@ fn report(opts: &Opts) -> Result<()> {
             png: "object_query_scaling.png".into(),
             xlabel: "keyframes".into(),
             series: vec![("ours: ObjectMemory::query, empty segmenter".into(), x, y, fit)],
-            note: "one process per size (its store built first, not timed); median of 10 repetitions (5 from 30k)".into(),
+            note: "one process per size (its store built first on tmpfs, /dev/shm, not timed); median of 10 repetitions (5 from 30k)".into(),
         });
     }
     // SL(4) optimization vs nodes, ours and gtsam alternately per size
@@ -617,11 +617,7 @@ fn report(opts: &Opts) -> Result<()> {
         let (mut x, mut yo, mut yg) = (Vec::new(), Vec::new(), Vec::new());
         let mut errs = Vec::new();
         for &n in &sizes {
-            let reps = match n {
-                0..=300 => 3,
-                301..=1000 => 2,
-                _ => 1,
-            };
+            let reps = sl4_reps(n);
             ctx.note(&format!("scaling sl4_lm {n}"));
             let runs = ctx.compare(
                 "sl4_lm",
@@ -647,7 +643,8 @@ fn report(opts: &Opts) -> Result<()> {
                 ("gtsam 4.3 (SL4)".into(), x, yg, fg),
             ],
             note: format!(
-                "one process per size and side, ours then gtsam; 3 repetitions up to 300 nodes, 2 at 1000, a single repetition from 3000 nodes on. Final errors: {}",
+                "one process per size and side, ours then gtsam, each after one warm-up call; repetitions per size: {}. Final errors: {}",
+                sizes.iter().map(|&n| format!("{n} nodes: {}", sl4_reps(n))).collect::<Vec<_>>().join(", "),
                 errs.join("; ")
             ),
         });
@@ -691,6 +688,7 @@ fn report(opts: &Opts) -> Result<()> {
 
     // ---- the demo -----------------------------------------------------------------------------
     let mut demo: Option<(Value, Value)> = None;
+    let mut demo_bin = root.join("target/release/foundit");
     if opts.demo {
         ctx.note("cargo build --release -p foundit");
         let st = Command::new("cargo")
@@ -698,20 +696,30 @@ fn report(opts: &Opts) -> Result<()> {
             .current_dir(&root)
             .status()
             .context("cargo")?;
+        let bin = std::env::var_os("CARGO_TARGET_DIR")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| root.join("target"))
+            .join("release/foundit");
         if !st.success() {
-            bail!("cargo build --release -p foundit failed");
+            if !bin.exists() {
+                bail!(
+                    "cargo build --release -p foundit failed and there is no {}",
+                    bin.display()
+                );
+            }
+            ctx.note(&format!(
+                "cargo build --release -p foundit FAILED: the demo runs the existing {}",
+                bin.display()
+            ));
         }
         let out = root.join("target/bench-report/demo");
-        let target = std::env::var_os("CARGO_TARGET_DIR")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| root.join("target"));
         let _ = std::fs::remove_dir_all(&out);
         ctx.note("foundit demo --seed 0");
         let o = Command::new(python())
             .arg(root.join("bench/peers/rss.py"))
             .arg(root.join("target/bench-report/demo.log"))
             .arg("--")
-            .arg(target.join("release/foundit"))
+            .arg(&bin)
             .args(["demo", "--seed", "0", "--out"])
             .arg(&out)
             .output()
@@ -725,6 +733,7 @@ fn report(opts: &Opts) -> Result<()> {
             &std::fs::read_to_string(out.join("metrics.json")).context("demo metrics.json")?,
         )?;
         demo = Some((rss, metrics));
+        demo_bin = bin;
     }
     ctx.note("plots");
 
@@ -779,11 +788,7 @@ fn report(opts: &Opts) -> Result<()> {
             ""
         },
         cmd_out("git", &["rev-parse", "--short", "HEAD"]),
-        if cmd_out("git", &["status", "--porcelain"]).is_empty() {
-            ""
-        } else {
-            " (with uncommitted changes)"
-        }
+        git_state()
     );
     let _ = writeln!(w, "- Machine: {}.", hardware());
     let _ = writeln!(
@@ -926,9 +931,10 @@ fn report(opts: &Opts) -> Result<()> {
             let t = &metrics["timing_ms_per_submap"];
             let _ = writeln!(
                 w,
-                "`target/release/foundit demo --seed 0` (the sim apartment with the oracles: its GFM stage is the sim's GFM oracle \
+                "`{} demo --seed 0` (the sim apartment with the oracles: its GFM stage is the sim's GFM oracle \
                  reading ground-truth depth, not VGGT) on this machine ({}) vs the paper's table (FOUND-IT, **RTX 3090**; \
                  constants from the paper):\n",
+                demo_bin.strip_prefix(&root).unwrap_or(&demo_bin).display(),
                 hardware()
             );
             let _ = writeln!(
@@ -1014,6 +1020,38 @@ fn report(opts: &Opts) -> Result<()> {
     Ok(())
 }
 
+/// Repetitions of the SL(4) scaling run at `n` nodes (a single one at 10k nodes).
+fn sl4_reps(n: usize) -> usize {
+    match n {
+        0..=1000 => 3,
+        1001..=3000 => 2,
+        _ => 1,
+    }
+}
+
+/// Whether `bench/` (the code of this report) matches the commit, and how many other files of the
+/// shared working tree differ from it.
+fn git_state() -> String {
+    let ours = cmd_out("git", &["status", "--porcelain", "--", "bench"]);
+    let ours = if ours.is_empty() {
+        "`bench/` as committed".to_string()
+    } else {
+        "`bench/` WITH UNCOMMITTED CHANGES".to_string()
+    };
+    let all = cmd_out("git", &["status", "--porcelain", "--untracked-files=no"]);
+    let others = all
+        .lines()
+        .filter(|l| !l.contains("bench/") && !l.ends_with("BENCHMARKS.md"))
+        .count();
+    if others == 0 {
+        format!(" ({ours})")
+    } else {
+        format!(
+            " ({ours}; {others} other tracked files of the shared working tree had uncommitted changes, built as they were)"
+        )
+    }
+}
+
 fn fmt_load(l: Option<[f64; 3]>) -> String {
     l.map_or("n/a".into(), |l| {
         format!("{:.2} / {:.2} / {:.2}", l[0], l[1], l[2])
@@ -1031,4 +1069,37 @@ fn versions_line(comps: &[Comparison]) -> String {
         .map(|(k, v)| format!("{k} {v}"))
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seconds_are_formatted_with_units() {
+        assert_eq!(fmt_s(2.5), "2.500 s");
+        assert_eq!(fmt_s(0.0125), "12.500 ms");
+        assert_eq!(fmt_s(3.2e-5), "32.00 µs");
+        assert_eq!(fmt_s(4e-8), "40 ns");
+        assert_eq!(fmt_s(f64::NAN), "n/a");
+    }
+
+    #[test]
+    fn agreement_of_plane_normals() {
+        let mut a = Run::default();
+        let mut b = Run::default();
+        a.info.insert("normal".into(), json!([0.0, 0.0, 1.0]));
+        b.info.insert("normal".into(), json!([0.0, 0.0, -1.0]));
+        assert_eq!(agreement("plane", &a, &b), "normals 0.000° apart");
+    }
+
+    #[test]
+    fn runs_pool_times_and_keep_the_peak() {
+        let mut r = Run::default();
+        r.add(&json!({"times_s": [1.0, 3.0], "maxrss_kib": 10}));
+        r.add(&json!({"times_s": [2.0], "maxrss_kib": 5}));
+        assert_eq!(r.median(), 2.0);
+        assert_eq!(r.rss_kib, 10);
+        assert_eq!(r.processes, 2);
+    }
 }
