@@ -1032,7 +1032,16 @@ fn sl4_reps(n: usize) -> usize {
 /// Whether `bench/` (the code of this report) matches the commit, and how many other files of the
 /// shared working tree differ from it.
 fn git_state() -> String {
-    let ours = cmd_out("git", &["status", "--porcelain", "--", "bench"]);
+    let ours = cmd_out(
+        "git",
+        &[
+            "status",
+            "--porcelain",
+            "--untracked-files=no",
+            "--",
+            "bench",
+        ],
+    );
     let ours = if ours.is_empty() {
         "`bench/` as committed".to_string()
     } else {
