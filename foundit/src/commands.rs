@@ -42,6 +42,8 @@ pub enum InputFormat {
     Replica,
     /// A folder of images (needs a GFM model).
     Images,
+    /// Frames as they arrive (`foundit map --realtime`).
+    Live,
 }
 
 impl std::str::FromStr for InputFormat {
@@ -194,6 +196,23 @@ pub struct MapOptions {
     pub frames: Option<usize>,
     /// Stop after this many new submaps (then rerun to continue).
     pub max_submaps: Option<usize>,
+    /// Real-time input: frames as they arrive instead of `input`.
+    pub live: Option<LiveInput>,
+}
+
+/// Real-time input of `foundit map --realtime`: one line per frame (`RGB [DEPTH] [tx ty tz qx qy
+/// qz qw]`, see [`crate::source::LiveFrames`]) from stdin or from a list file that another process
+/// appends to (ended by a line `END`, or after `idle_s` without a new line).
+#[derive(Debug, Clone)]
+pub struct LiveInput {
+    /// The list file; `None` = stdin.
+    pub list: Option<PathBuf>,
+    /// Intrinsics of the frames.
+    pub intrinsics: memory::Intrinsics,
+    /// Depth units per metre (TUM: 5000).
+    pub depth_scale: f64,
+    /// Seconds without a new line after which a list file counts as ended.
+    pub idle_s: f64,
 }
 
 /// The frames of a source, limited to the first `limit`.
@@ -236,6 +255,11 @@ fn input_source<'a>(src: &MapSource, sw: &'a SimWorld) -> Result<Box<dyn FrameSo
         InputFormat::Replica => Box::new(DatasetFrames {
             dataset: open_replica(&dir()?)?,
         }),
+        InputFormat::Live => {
+            return Err(PipelineError::Input(
+                "a real-time map cannot be resumed from its input; map into a new folder".into(),
+            ));
+        }
         InputFormat::Images => {
             return Err(PipelineError::Input(
                 "mapping an image folder needs an ONNX GFM model set, which `foundit map` does \
@@ -268,22 +292,26 @@ pub fn map(
             }
         }
     };
-    if opts.format != InputFormat::Sim && !spec.posed {
+    if opts.format != InputFormat::Sim && opts.live.is_none() && !spec.posed {
         return Err(PipelineError::Input(
             "dataset input is posed RGB-D: set `posed = true` in [sim]".into(),
         ));
     }
     let input = match &opts.input {
-        Some(p) if opts.format != InputFormat::Sim => Some(std::fs::canonicalize(p).map_err(
-            |source| PipelineError::Io {
+        Some(p) if opts.format != InputFormat::Sim && opts.live.is_none() => Some(
+            std::fs::canonicalize(p).map_err(|source| PipelineError::Io {
                 path: p.display().to_string(),
                 source,
-            },
-        )?),
+            })?,
+        ),
         _ => None,
     };
     let source = MapSource {
-        format: opts.format,
+        format: if opts.live.is_some() {
+            InputFormat::Live
+        } else {
+            opts.format
+        },
         input,
         frames: opts.frames,
         models: spec.clone(),
@@ -339,7 +367,40 @@ pub fn map(
         pose_book: pose_book.clone(),
         pose_book_file: Some(poses_path.clone()),
     };
-    let mut inner = input_source(&source, &sw)?;
+    let mut inner: Box<dyn FrameSource + '_> = match &opts.live {
+        None => input_source(&source, &sw)?,
+        Some(live) => {
+            if resumed {
+                return Err(PipelineError::Input(format!(
+                    "{} already holds a map; a real-time run maps into a new folder",
+                    opts.out.display()
+                )));
+            }
+            let (reader, base): (Box<dyn std::io::BufRead + Send>, PathBuf) = match &live.list {
+                None => (
+                    Box::new(std::io::BufReader::new(std::io::stdin())),
+                    std::env::current_dir().map_err(|source| PipelineError::Io {
+                        path: ".".into(),
+                        source,
+                    })?,
+                ),
+                Some(p) => (
+                    Box::new(std::io::BufReader::new(crate::source::TailReader::open(
+                        p,
+                        std::time::Duration::from_millis(20),
+                        std::time::Duration::from_secs_f64(live.idle_s.max(0.0)),
+                    )?)),
+                    p.parent().map(Path::to_path_buf).unwrap_or_default(),
+                ),
+            };
+            Box::new(crate::source::LiveFrames::new(
+                reader,
+                base,
+                live.intrinsics,
+                live.depth_scale,
+            ))
+        }
+    };
     let mut frames = Limited {
         inner: inner.as_mut(),
         limit: source.frames,
@@ -381,7 +442,7 @@ pub struct OpenMap {
 
 /// Reopens `dir` (see [`Mapper::open`]) and rebuilds its models.
 pub fn open_map(dir: &Path, labels_from: &LabelSource) -> Result<OpenMap> {
-    let mapper = Mapper::open(dir)?;
+    let mapper = Mapper::open_or_read_only(dir)?;
     let source: MapSource = serde_json::from_value(mapper.source().clone()).map_err(|e| {
         PipelineError::Input(format!(
             "{}: the map does not say how it was made ({e})",

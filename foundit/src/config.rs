@@ -202,12 +202,21 @@ impl Config {
         toml::to_string_pretty(&Config::default()).unwrap_or_default()
     }
 
-    /// Parses TOML; keys not given keep their defaults, unknown keys are an error.
+    /// Parses TOML; keys not given keep their defaults, unknown keys are an error. The file is
+    /// merged table by table onto [`Config::default`], so a partial table (`[memory]` with one
+    /// key) keeps this configuration's defaults for the rest, not the crate's.
     pub fn from_toml(text: &str, path: &str) -> Result<Self, ConfigError> {
-        toml::from_str(text).map_err(|source| ConfigError::Toml {
+        let err = |source| ConfigError::Toml {
             path: path.to_string(),
             source,
-        })
+        };
+        let user: toml::Table = toml::from_str(text).map_err(err)?;
+        let mut base = match toml::Value::try_from(Config::default()) {
+            Ok(toml::Value::Table(t)) => t,
+            _ => return toml::from_str(text).map_err(err),
+        };
+        merge(&mut base, user);
+        toml::Value::Table(base).try_into().map_err(err)
     }
 
     /// Reads a TOML file.
@@ -217,6 +226,18 @@ impl Config {
             source,
         })?;
         Self::from_toml(&text, &path.display().to_string())
+    }
+}
+
+/// Overlays `top` onto `base`, recursing into tables present in both.
+fn merge(base: &mut toml::Table, top: toml::Table) {
+    for (k, v) in top {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(t)) => merge(b, t),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
     }
 }
 
@@ -237,6 +258,23 @@ mod tests {
         let c = Config::from_toml("[submap]\nkeyframes = 8\n", "t").expect("parse");
         assert_eq!(c.submap.keyframes, 8);
         assert_eq!(c.graph, GraphConfig::default());
+        // every nested table may be partial, down to the crates' own parameter structs
+        let c = Config::from_toml(
+            "[memory]\nmax_consecutive_empty = 9\n[memory.cloud]\nerode_radius = 3\n\
+             [regions]\nmin_size = 7\n[regions.gmm]\nmax_iter = 11\n\
+             [places]\ntile_size = 0.4\n",
+            "t",
+        )
+        .expect("partial nested tables");
+        assert_eq!(c.memory.max_consecutive_empty, 9);
+        assert_eq!(c.memory.cloud.erode_radius, 3);
+        assert_eq!(
+            c.memory.min_score_ratio,
+            Config::default().memory.min_score_ratio
+        );
+        assert_eq!(c.regions.min_size, 7);
+        assert_eq!(c.regions.gmm.max_iter, 11);
+        assert_eq!(c.places.tile_size, 0.4);
         let err =
             Config::from_toml("[submap]\nkeyframez = 8\n", "t.toml").expect_err("unknown key");
         assert!(err.to_string().contains("t.toml"));

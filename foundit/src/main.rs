@@ -76,6 +76,20 @@ enum Command {
         /// Stop after N new submaps (rerun to continue).
         #[arg(long)]
         max_submaps: Option<usize>,
+        /// Real time: frames as they arrive, one line `RGB [DEPTH] [tx ty tz qx qy qz qw]` each,
+        /// from stdin (`--input -` or no --input) or a list file being appended (`--input FILE`,
+        /// ended by a line END); queries may run meanwhile (they open the map read-only).
+        #[arg(long)]
+        realtime: bool,
+        /// Real time: intrinsics JSON (`{"fx","fy","cx","cy","width","height","pixel_centre"}`).
+        #[arg(long)]
+        intrinsics: Option<PathBuf>,
+        /// Real time: depth units per metre.
+        #[arg(long, default_value_t = 5000.0)]
+        depth_scale: f64,
+        /// Real time: seconds without a new line after which a list file has ended.
+        #[arg(long, default_value_t = 30.0)]
+        idle_s: f64,
         #[command(flatten)]
         label_source: LabelArgs,
     },
@@ -246,8 +260,27 @@ fn main() -> anyhow::Result<()> {
             labels,
             frames,
             max_submaps,
+            realtime,
+            intrinsics,
+            depth_scale,
+            idle_s,
             label_source,
         } => {
+            let live = if realtime {
+                let path = intrinsics.context("--realtime needs --intrinsics FILE")?;
+                let text = std::fs::read_to_string(&path)
+                    .with_context(|| format!("reading {}", path.display()))?;
+                let intrinsics: memory::Intrinsics = serde_json::from_str(&text)
+                    .with_context(|| format!("parsing {}", path.display()))?;
+                Some(commands::LiveInput {
+                    list: input.clone().filter(|p| p.as_os_str() != "-"),
+                    intrinsics,
+                    depth_scale,
+                    idle_s,
+                })
+            } else {
+                None
+            };
             let format: InputFormat = format.parse().map_err(anyhow::Error::msg)?;
             let models = match models {
                 Some(p) => {
@@ -274,7 +307,9 @@ fn main() -> anyhow::Result<()> {
                 labels: parse_labels(&labels)?,
                 frames,
                 max_submaps,
+                live,
             };
+            let started = std::time::Instant::now();
             let bar = indicatif::ProgressBar::new(0);
             bar.set_style(
                 indicatif::ProgressStyle::with_template(
@@ -290,7 +325,11 @@ fn main() -> anyhow::Result<()> {
                         bar.set_length(n as u64);
                     }
                     bar.set_position(p.frame as u64);
-                    bar.set_message(format!("{} keyframes, {} submaps", p.keyframes, p.submaps));
+                    let fps = (p.frame + 1) as f64 / started.elapsed().as_secs_f64().max(1e-9);
+                    bar.set_message(format!(
+                        "{} keyframes, {} submaps, {fps:.1} frames/s",
+                        p.keyframes, p.submaps
+                    ));
                 },
                 || false,
             )?;

@@ -65,6 +65,19 @@ pub enum PipelineError {
     /// A dataset could not be read.
     #[error(transparent)]
     Dataset(#[from] crate::dataset::DatasetError),
+    /// Another live process is writing the map (see [`Mapper::open_read_only`]).
+    #[error(
+        "{path} is being mapped by process {pid}; open it read-only (queries do), or remove the lock file if no such process runs"
+    )]
+    Locked {
+        /// The lock file.
+        path: String,
+        /// The writer's process id.
+        pid: u32,
+    },
+    /// A write to a map opened read-only.
+    #[error("the map at {0} is open read-only")]
+    ReadOnly(String),
     /// A file could not be written or read.
     #[error("{path}: {source}")]
     Io {
@@ -344,6 +357,81 @@ pub struct Mapper {
     dim: usize,
     source: serde_json::Value,
     finished: bool,
+    read_only: bool,
+    _lock: Option<WriterLock>,
+}
+
+const LOCK_FILE: &str = "writer.lock";
+
+/// The map folder's writer lock: `writer.lock` holds the writing process's id. A lock whose
+/// process no longer runs (a crash, `kill -9`) is stale and taken over.
+#[derive(Debug)]
+struct WriterLock {
+    path: std::path::PathBuf,
+}
+
+fn pid_alive(pid: u32) -> bool {
+    // Linux (and Jetson) expose /proc; elsewhere assume the writer runs.
+    if !Path::new("/proc/self").exists() {
+        return true;
+    }
+    Path::new("/proc").join(pid.to_string()).exists()
+}
+
+impl WriterLock {
+    fn acquire(dir: &Path) -> Result<Self> {
+        use std::io::Write;
+        let path = dir.join(LOCK_FILE);
+        let io = |source| PipelineError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        std::fs::create_dir_all(dir).map_err(|source| PipelineError::Io {
+            path: dir.display().to_string(),
+            source,
+        })?;
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    write!(f, "{}", std::process::id()).map_err(io)?;
+                    f.sync_all().map_err(io)?;
+                    return Ok(Self { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let pid = std::fs::read_to_string(&path)
+                        .ok()
+                        .and_then(|t| t.trim().parse::<u32>().ok());
+                    match pid {
+                        Some(p) if p != std::process::id() && pid_alive(p) => {
+                            return Err(PipelineError::Locked {
+                                path: path.display().to_string(),
+                                pid: p,
+                            });
+                        }
+                        // stale (or unreadable: a writer died while creating it)
+                        _ => {
+                            let _ = std::fs::remove_file(&path);
+                        }
+                    }
+                }
+                Err(e) => return Err(io(e)),
+            }
+        }
+        Err(PipelineError::Locked {
+            path: path.display().to_string(),
+            pid: 0,
+        })
+    }
+}
+
+impl Drop for WriterLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
 }
 
 fn key(submap: usize) -> Key<SL4> {
@@ -373,6 +461,7 @@ impl Mapper {
                 dir.display()
             )));
         }
+        let lock = WriterLock::acquire(dir)?;
         let store = memory::KeyframeStore::create(dir.join("keyframes"), dim)?;
         let memory = memory::ObjectMemory::new(store, config.memory);
         let places = PlacesLayer::new(config.places.clone())?;
@@ -394,6 +483,8 @@ impl Mapper {
             dim,
             source: serde_json::Value::Null,
             finished: false,
+            read_only: false,
+            _lock: Some(lock),
         };
         mapper.save()?;
         Ok(mapper)
@@ -404,6 +495,42 @@ impl Mapper {
     /// keyframes were stored but before the submap was saved); the pose graph is rebuilt from the
     /// saved factors and the cached memory reloaded with the saved node transforms.
     pub fn open(dir: &Path) -> Result<Self> {
+        let lock = WriterLock::acquire(dir)?;
+        let mut m = Self::open_impl(dir, false)?;
+        m._lock = Some(lock);
+        Ok(m)
+    }
+
+    /// Opens a map that another process may be writing at its last saved state, changing no
+    /// file: keyframes stored after that state are ignored, node transforms come from `map.json`,
+    /// and [`Self::save`] fails ([`Self::save_cache`] keeps results in RAM). A writer replacing
+    /// the state meanwhile is retried a few times.
+    pub fn open_read_only(dir: &Path) -> Result<Self> {
+        let mut last = None;
+        for _ in 0..5 {
+            match Self::open_impl(dir, true) {
+                Ok(m) => return Ok(m),
+                Err(e) => last = Some(e),
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        Err(last.unwrap_or_else(|| PipelineError::ReadOnly(dir.display().to_string())))
+    }
+
+    /// Opens for writing, or read-only when another live process writes the map.
+    pub fn open_or_read_only(dir: &Path) -> Result<Self> {
+        match Self::open(dir) {
+            Err(PipelineError::Locked { .. }) => Self::open_read_only(dir),
+            other => other,
+        }
+    }
+
+    /// Whether the map was opened read-only.
+    pub fn is_read_only(&self) -> bool {
+        self.read_only
+    }
+
+    fn open_impl(dir: &Path, read_only: bool) -> Result<Self> {
         let path = dir.join(MAP_FILE);
         let bytes = std::fs::read(&path).map_err(|source| PipelineError::Io {
             path: path.display().to_string(),
@@ -425,7 +552,14 @@ impl Mapper {
             source,
         })?;
         let places = PlacesLayer::from_json(&pjson)?;
-        let mut store = memory::KeyframeStore::open(dir.join("keyframes"))?;
+        let mut store = if read_only {
+            memory::KeyframeStore::open_read_only(
+                dir.join("keyframes"),
+                Some(file.keyframes.len()),
+            )?
+        } else {
+            memory::KeyframeStore::open(dir.join("keyframes"))?
+        };
         if store.dim() != file.dim {
             return Err(PipelineError::Input(format!(
                 "{}: embedding dimension {} but the keyframe store has {}",
@@ -442,7 +576,9 @@ impl Mapper {
                 store.len()
             )));
         }
-        store.truncate(file.keyframes.len())?;
+        if !read_only {
+            store.truncate(file.keyframes.len())?;
+        }
         for (i, k) in file.keyframes.iter().enumerate() {
             if k.memory_id as usize != i || k.submap >= file.submaps.len() {
                 return Err(PipelineError::Input(format!(
@@ -474,7 +610,7 @@ impl Mapper {
             values.insert(key(j), SL4::from_matrix(r.world_from_submap)?);
         }
         // drop places files of other (older or unfinished) states
-        if let Ok(rd) = std::fs::read_dir(dir) {
+        if let (false, Ok(rd)) = (read_only, std::fs::read_dir(dir)) {
             for e in rd.flatten() {
                 let name = e.file_name().to_string_lossy().into_owned();
                 if name.starts_with("places-") && name != file.places_file {
@@ -500,12 +636,17 @@ impl Mapper {
             dim: file.dim,
             source: file.source,
             finished: file.finished,
+            read_only,
+            _lock: None,
         })
     }
 
     /// Saves the state (see the type's doc): places file, then `map.json` atomically, then the
     /// cached memory; returns the time it took in ms.
     pub fn save(&self) -> Result<f64> {
+        if self.read_only {
+            return Err(PipelineError::ReadOnly(self.root.display().to_string()));
+        }
         let t = Instant::now();
         let io = |p: &Path| {
             let path = p.display().to_string();
@@ -548,6 +689,9 @@ impl Mapper {
 
     /// Saves only the cached memory (after queries).
     pub fn save_cache(&self) -> Result<()> {
+        if self.read_only {
+            return Ok(());
+        }
         Ok(self.memory.save_cache(&self.root.join(CACHE_FILE))?)
     }
 

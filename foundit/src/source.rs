@@ -376,3 +376,176 @@ fn close_loops(
     }
     Ok(added)
 }
+
+/// Frames as they arrive: one line per frame, `RGB [DEPTH] [tx ty tz qx qy qz qw]` (paths relative
+/// to `base` unless absolute; depth a 16-bit PNG with `depth_scale` units per metre; the pose
+/// `world_from_camera` as in a TUM trajectory), read from stdin or a file being written. A call
+/// for a frame not seen yet blocks until its line arrives; the end of the input (EOF, or a line
+/// `END`) ends the sequence. Lines of earlier frames are kept, so loop closure can re-read any
+/// frame from its files.
+pub struct LiveFrames {
+    lines: Box<dyn std::io::BufRead + Send>,
+    base: std::path::PathBuf,
+    intrinsics: memory::Intrinsics,
+    depth_scale: f64,
+    seen: Vec<String>,
+    ended: bool,
+}
+
+impl LiveFrames {
+    /// A live source over `lines`.
+    pub fn new(
+        lines: Box<dyn std::io::BufRead + Send>,
+        base: std::path::PathBuf,
+        intrinsics: memory::Intrinsics,
+        depth_scale: f64,
+    ) -> Self {
+        Self {
+            lines,
+            base,
+            intrinsics,
+            depth_scale,
+            seen: Vec::new(),
+            ended: false,
+        }
+    }
+
+    fn parse(&self, index: usize, line: &str) -> Result<SourceFrame> {
+        let bad = |reason: String| {
+            PipelineError::Input(format!("live input line {}: {reason}", index + 1))
+        };
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        let path = |s: &str| {
+            let p = std::path::Path::new(s);
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                self.base.join(p)
+            }
+        };
+        let (rgb_path, depth_path, pose) = match fields.len() {
+            1 => (path(fields[0]), None, None),
+            2 => (path(fields[0]), Some(path(fields[1])), None),
+            8 | 9 => {
+                let (depth, nums) = if fields.len() == 9 {
+                    (Some(path(fields[1])), &fields[2..])
+                } else {
+                    (None, &fields[1..])
+                };
+                let mut v = [0.0f64; 7];
+                for (k, t) in nums.iter().enumerate() {
+                    v[k] = t
+                        .parse::<f64>()
+                        .ok()
+                        .filter(|x| x.is_finite())
+                        .ok_or_else(|| bad(format!("'{t}' is not a finite number")))?;
+                }
+                (
+                    path(fields[0]),
+                    depth,
+                    Some(crate::geometry::isometry_from_tq(&v)),
+                )
+            }
+            n => {
+                return Err(bad(format!(
+                    "expected 'RGB [DEPTH] [tx ty tz qx qy qz qw]', got {n} fields"
+                )));
+            }
+        };
+        let rgb = crate::dataset::read_rgb(&rgb_path)?;
+        let k = self.intrinsics;
+        if (rgb.width, rgb.height) != (k.width, k.height) {
+            return Err(bad(format!(
+                "{} is {}x{}, the intrinsics say {}x{}",
+                rgb_path.display(),
+                rgb.width,
+                rgb.height,
+                k.width,
+                k.height
+            )));
+        }
+        let depth = match depth_path {
+            Some(p) => {
+                let (w, h, d) = crate::dataset::read_depth(&p, self.depth_scale)?;
+                if (w, h) != (k.width, k.height) {
+                    return Err(bad(format!("{} is {w}x{h}", p.display())));
+                }
+                Some(d)
+            }
+            None => None,
+        };
+        Ok(SourceFrame {
+            index,
+            rgb: memory::RgbImage::new(rgb.width, rgb.height, rgb.data)?,
+            depth,
+            world_from_camera: pose,
+            intrinsics: Some(k),
+            sim: None,
+        })
+    }
+}
+
+impl FrameSource for LiveFrames {
+    fn len_hint(&self) -> Option<usize> {
+        None
+    }
+
+    fn frame(&mut self, index: usize) -> Result<Option<SourceFrame>> {
+        while self.seen.len() <= index && !self.ended {
+            let mut line = String::new();
+            let n = self
+                .lines
+                .read_line(&mut line)
+                .map_err(|source| PipelineError::Io {
+                    path: "live input".into(),
+                    source,
+                })?;
+            let t = line.trim();
+            if n == 0 || t == "END" {
+                self.ended = true;
+            } else if !t.is_empty() && !t.starts_with('#') {
+                self.seen.push(t.to_string());
+            }
+        }
+        match self.seen.get(index) {
+            Some(l) => Ok(Some(self.parse(index, &l.clone())?)),
+            None => Ok(None),
+        }
+    }
+}
+
+/// A file that another process appends to, read like `tail -f`: at its current end, reading
+/// waits (polling every `poll`) for more, and reports the end only after `idle` without growth.
+pub struct TailReader {
+    file: std::fs::File,
+    poll: std::time::Duration,
+    idle: std::time::Duration,
+}
+
+impl TailReader {
+    /// Opens `path` for tailing.
+    pub fn open(
+        path: &std::path::Path,
+        poll: std::time::Duration,
+        idle: std::time::Duration,
+    ) -> Result<Self> {
+        let file = std::fs::File::open(path).map_err(|source| PipelineError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Ok(Self { file, poll, idle })
+    }
+}
+
+impl std::io::Read for TailReader {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let start = Instant::now();
+        loop {
+            let n = self.file.read(buf)?;
+            if n > 0 || buf.is_empty() || start.elapsed() >= self.idle {
+                return Ok(n);
+            }
+            std::thread::sleep(self.poll);
+        }
+    }
+}

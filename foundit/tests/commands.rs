@@ -406,6 +406,7 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
         labels: LabelChoice::Hashing,
         frames: Some(FRAMES),
         max_submaps: None,
+        live: None,
     };
     let a = commands::map(&base, &labels, |_| {}, || false).unwrap();
     let from_tum = MapOptions {
@@ -455,6 +456,102 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
         mb.places().len()
     );
     assert!(!ca.is_empty() && iou >= 0.85, "covered-floor IoU {iou}");
+    // The same sequence in real time: frame lines appended to a list file while `foundit map
+    // --realtime` tails it; a query meanwhile opens the live map read-only, a second writer is
+    // refused; the result equals the batch TUM map.
+    let list = tum.join("live.txt");
+    let gt_lines: Vec<String> = std::fs::read_to_string(tum.join("groundtruth.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.split_whitespace().skip(1).collect::<Vec<_>>().join(" "))
+        .collect();
+    let lines: Vec<String> = (0..FRAMES)
+        .map(|i| format!("rgb/{i:06}.png depth/{i:06}.png {}", gt_lines[i]))
+        .collect();
+    std::fs::write(&list, lines[..FRAMES / 2].join("\n") + "\n").unwrap();
+    let models_toml = tmp.path().join("models.toml");
+    std::fs::write(
+        &models_toml,
+        "[sim]\nseed = 0\nlabels = \"hashing\"\nposed = true\n",
+    )
+    .unwrap();
+    let live_map = tmp.path().join("live-map");
+    let mut child = Command::new(bin())
+        .args([
+            "map",
+            "--realtime",
+            "--input",
+            list.to_str().unwrap(),
+            "--intrinsics",
+            tum.join("intrinsics.json").to_str().unwrap(),
+            "--models",
+            models_toml.to_str().unwrap(),
+            "--out",
+            live_map.to_str().unwrap(),
+            "--idle-s",
+            "120",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let has_submap = |dir: &Path| {
+        std::fs::read(dir.join("map.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+            .is_some_and(|m| m["submaps"].as_array().is_some_and(|s| !s.is_empty()))
+    };
+    while !has_submap(&live_map) {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the live mapper exited early"
+        );
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "live mapping stalled"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let during = run_json(&["query", live_map.to_str().unwrap(), "sofa"]);
+    assert!(during["status"].is_string(), "{during}");
+    let second = run_json_err(
+        &map_args(&live_map, &[])
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert!(second.contains("being mapped by process"), "{second}");
+    let mut rest = lines[FRAMES / 2..].join("\n");
+    rest.push_str("\nEND\n");
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&list)
+        .unwrap();
+    std::io::Write::write_all(&mut f, rest.as_bytes()).unwrap();
+    drop(f);
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let v: Value = serde_json::from_str(
+        String::from_utf8(out.stdout)
+            .unwrap()
+            .lines()
+            .last()
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(v["finished"], true, "{v}");
+    assert!(v["fps"].as_f64().unwrap() > 0.0);
+    let ml = foundit::Mapper::open(&live_map).unwrap();
+    let fl: Vec<usize> = ml.keyframes().iter().map(|k| k.frame_index).collect();
+    assert_eq!(
+        fl, fb,
+        "real-time and batch mapping of the same frames agree"
+    );
+    assert_eq!(ml.places().len(), mb.places().len());
+    drop(ml);
+
     // and an object query finds the same boxes within 2 cm
     let qa = commands::query(&base.out, "sofa", &labels, None).unwrap();
     let qb = commands::query(&from_tum.out, "sofa", &labels, None).unwrap();

@@ -12,6 +12,7 @@ use crate::image::{FloatImage, Intrinsics, Mask};
 
 /// Parameters of [`backproject_mask`] and the filters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct CloudParams {
     /// Erode the mask by a `(2r+1)^2` square before back-projection: mask edges straddle depth
     /// discontinuities ("flying pixels"). Default 2 px.

@@ -87,6 +87,9 @@ pub enum MemoryError {
     /// A map folder already exists where a new one was to be created.
     #[error("map folder {0} already holds a memory")]
     AlreadyExists(PathBuf),
+    /// A write to a store opened read-only ([`crate::KeyframeStore::open_read_only`]).
+    #[error("the keyframe store at {0} is open read-only")]
+    ReadOnly(PathBuf),
     /// A keyframe id that the store does not hold.
     #[error("unknown keyframe {0}")]
     UnknownKeyframe(u32),

@@ -16,6 +16,7 @@ use crate::text::normalize_query;
 
 /// Parameters of the query loop. Defaults and where they come from are on each field.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct QueryConfig {
     /// Masks scoring below this are dropped (SAM3's 0.5 threshold, DESIGN.md "Objects layer").
     pub mask_score_threshold: f32,

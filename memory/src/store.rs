@@ -171,6 +171,7 @@ pub struct KeyframeStore {
     node_epoch: u64,
     recovery: Recovery,
     durable: bool,
+    read_only: bool,
 }
 
 /// L2-normalizes `v` in place; errors on non-finite values or zero norm.
@@ -269,6 +270,7 @@ impl KeyframeStore {
             node_epoch: 0,
             recovery: Recovery::default(),
             durable: true,
+            read_only: false,
         })
     }
 
@@ -360,7 +362,80 @@ impl KeyframeStore {
             node_epoch: 0,
             recovery,
             durable: true,
+            read_only: false,
         })
+    }
+
+    /// Opens a map folder that another process may be writing, without repairing or changing
+    /// anything: the log is read up to its last complete record (at most `max_keyframes` of them),
+    /// unfinished keyframe folders are left alone, [`Self::insert`] and [`Self::truncate`] fail
+    /// with [`MemoryError::ReadOnly`], and [`Self::set_world_from_nodes`] changes the transforms
+    /// in RAM only. Node transforms start as those of the last complete `nodes.json` (an atomic
+    /// rename).
+    pub fn open_read_only(root: impl AsRef<Path>, max_keyframes: Option<usize>) -> Result<Self> {
+        let root = root.as_ref().to_path_buf();
+        let hpath = root.join(HEADER_FILE);
+        let header: Header =
+            serde_json::from_slice(&read_all(&hpath)?).map_err(|source| MemoryError::Json {
+                what: hpath.display().to_string(),
+                source,
+            })?;
+        if header.format != FORMAT_NAME || header.version != STORE_VERSION {
+            return Err(MemoryError::Format {
+                path: hpath,
+                message: format!(
+                    "format {} version {}, expected {FORMAT_NAME} {STORE_VERSION}",
+                    header.format, header.version
+                ),
+            });
+        }
+        let dim = header.dim;
+        let lpath = root.join(LOG_FILE);
+        let bytes = read_all(&lpath)?;
+        let (mut keyframes, mut embeddings, _) = parse_log(&lpath, &bytes, dim)?;
+        if let Some(n) = max_keyframes
+            && n < keyframes.len()
+        {
+            keyframes.truncate(n);
+            embeddings.truncate(n * dim);
+        }
+        let npath = root.join(NODES_FILE);
+        let mut nodes = HashMap::new();
+        if npath.exists() {
+            let nf: NodesFile =
+                serde_json::from_slice(&read_all(&npath)?).map_err(|source| MemoryError::Json {
+                    what: npath.display().to_string(),
+                    source,
+                })?;
+            for n in nf.nodes {
+                nodes.insert(n.id, Matrix4::from_row_slice(&n.world_from_node));
+            }
+        }
+        Ok(Self {
+            root,
+            dim,
+            quantized: crate::score::QuantizedRows::from_matrix(&embeddings, dim),
+            embeddings,
+            keyframes,
+            nodes,
+            node_epoch: 0,
+            recovery: Recovery::default(),
+            durable: false,
+            read_only: true,
+        })
+    }
+
+    /// Whether the store was opened with [`Self::open_read_only`].
+    pub fn is_read_only(&self) -> bool {
+        self.read_only
+    }
+
+    fn check_writable(&self) -> Result<()> {
+        if self.read_only {
+            Err(MemoryError::ReadOnly(self.root.clone()))
+        } else {
+            Ok(())
+        }
     }
 
     /// Opens `root` if it holds a memory, else creates one with `dim`.
@@ -445,6 +520,7 @@ impl KeyframeStore {
 
     /// Inserts a keyframe durably and returns its id. Nothing is stored if validation fails.
     pub fn insert(&mut self, kf: NewKeyframe) -> Result<KeyframeId> {
+        self.check_writable()?;
         let NewKeyframe {
             image,
             depth,
@@ -579,6 +655,7 @@ impl KeyframeStore {
     /// keyframe folders go, so a crash during `truncate` leaves either the old or the new store.
     /// `len >= self.len()` does nothing.
     pub fn truncate(&mut self, len: usize) -> Result<()> {
+        self.check_writable()?;
         if len >= self.keyframes.len() {
             return Ok(());
         }
@@ -645,7 +722,10 @@ impl KeyframeStore {
             what: NODES_FILE.into(),
             source,
         })?;
-        write_atomic(&self.root.join(NODES_FILE), &json, self.durable)?;
+        // a read-only store keeps the transforms in RAM only (a reader applying a snapshot)
+        if !self.read_only {
+            write_atomic(&self.root.join(NODES_FILE), &json, self.durable)?;
+        }
         self.nodes = nodes;
         self.node_epoch += 1;
         Ok(())

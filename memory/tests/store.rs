@@ -367,3 +367,36 @@ fn keyframe_without_confidence_reopens() {
         f32::NEG_INFINITY
     );
 }
+
+#[test]
+fn read_only_open_changes_nothing_and_refuses_writes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = KeyframeStore::create(dir.path(), DIM).unwrap();
+    for i in 0..3 {
+        s.insert(kf(i)).unwrap();
+    }
+    s.set_world_from_nodes(&[(0, Matrix4::identity())]).unwrap();
+    // a writer's unfinished keyframe folder and a torn record: a reader must leave both alone
+    fs::create_dir_all(dir.path().join("kf").join(".tmp-00000003")).unwrap();
+    let log = dir.path().join("keyframes.log");
+    let before = fs::read(&log).unwrap();
+    let mut torn = before.clone();
+    torn.extend_from_slice(&[0x45, 0x52, 0x46, 0x4B, 3, 0, 0]);
+    fs::write(&log, &torn).unwrap();
+    let mut r = KeyframeStore::open_read_only(dir.path(), Some(2)).unwrap();
+    assert!(r.is_read_only());
+    assert_eq!(r.len(), 2, "capped at the reader's snapshot");
+    assert_eq!(r.embedding(1).unwrap(), s.embedding(1).unwrap());
+    assert!(matches!(r.insert(kf(7)), Err(MemoryError::ReadOnly(_))));
+    assert!(matches!(r.truncate(1), Err(MemoryError::ReadOnly(_))));
+    r.set_world_from_nodes(&[(0, Matrix4::new_scaling(2.0))])
+        .unwrap();
+    assert_eq!(fs::read(&log).unwrap(), torn, "log untouched");
+    assert!(dir.path().join("kf").join(".tmp-00000003").exists());
+    let nodes: serde_json::Value =
+        serde_json::from_slice(&fs::read(dir.path().join("nodes.json")).unwrap()).unwrap();
+    assert_eq!(
+        nodes["nodes"][0]["world_from_node"][0], 1.0,
+        "nodes.json untouched"
+    );
+}

@@ -47,6 +47,7 @@ const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// EM settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default))]
 pub struct GmmParams {
     /// Stop when the mean log-likelihood changes by less than this (default [`DEFAULT_TOL`]).
     pub tol: f64,

@@ -32,6 +32,7 @@ pub const DEFAULT_MAX_SWEEPS: usize = 10_000;
 /// Propagation settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default))]
 pub struct PropagationParams {
     /// Stop when no value moves by more than `tol * (max s - min s)` in a sweep.
     pub tol: f64,

@@ -60,6 +60,7 @@ impl PlaceStat {
 /// Query settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default))]
 pub struct Params {
     /// Label propagation settings.
     pub propagation: PropagationParams,
