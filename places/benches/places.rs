@@ -18,11 +18,13 @@ const KEYFRAMES: usize = 16;
 
 /// One submap's worth of points: 16 x 518 x 294, 40 % ground (a 10 x 8 m room floor with noise), the rest
 /// on walls, two tables and clutter, in a submap frame rotated/translated from the world.
-fn submap_points(seed: u64) -> (Vec<GroundPoint>, Vec<Point3<f64>>, nalgebra::Matrix4<f64>) {
+fn submap_points(
+    seed: u64,
+    per_kf: usize,
+) -> (Vec<GroundPoint>, Vec<Point3<f64>>, nalgebra::Matrix4<f64>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let h = se3(0.3, 0.01, Vector3::new(1.0, 0.5, 1.2));
     let inv = h.try_inverse().unwrap();
-    let per_kf = W * H;
     let mut ground = Vec::with_capacity(KEYFRAMES * per_kf * 2 / 5);
     let mut other = Vec::with_capacity(KEYFRAMES * per_kf * 3 / 5);
     for k in 0..KEYFRAMES {
@@ -73,7 +75,21 @@ fn submap_points(seed: u64) -> (Vec<GroundPoint>, Vec<Point3<f64>>, nalgebra::Ma
 }
 
 fn bench_integrate(c: &mut Criterion) {
-    let (ground, other, h) = submap_points(1);
+    // Every pixel (16 x 518 x 294), and the foundit pipeline's density: point stride 4 (130 x 74
+    // points per keyframe), ~75 % of them kept.
+    for (name, per_kf) in [
+        ("integrate_submap_16x518x294", W * H),
+        (
+            "integrate_submap_pipeline_16x130x74x0.75",
+            W.div_ceil(4) * H.div_ceil(4) * 3 / 4,
+        ),
+    ] {
+        bench_integrate_at(c, name, per_kf);
+    }
+}
+
+fn bench_integrate_at(c: &mut Criterion, name: &str, per_kf: usize) {
+    let (ground, other, h) = submap_points(1, per_kf);
     // A layer that already holds 8 earlier submaps over the same room (so merging has work to do).
     let scene = {
         let mut s = Scene::default();
@@ -102,7 +118,7 @@ fn bench_integrate(c: &mut Criterion) {
         other.len(),
         base.len()
     );
-    c.bench_function("integrate_submap_16x518x294", |b| {
+    c.bench_function(name, |b| {
         b.iter_batched(
             || base.clone(),
             |mut layer| {

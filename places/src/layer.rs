@@ -485,12 +485,16 @@ impl PlacesLayer {
     }
 
     /// Edge criterion (symmetric in `a`, `b`).
-    /// Whether the segment between two world points crosses a blocked cell of submap `o`.
-    fn crosses_blocked(&self, o: usize, p: &Point3<f64>, q: &Point3<f64>) -> bool {
+    /// Whether the segment between two tiles' centres crosses a blocked cell of submap `o`. A
+    /// projective map takes segments to segments, so only the end points are mapped; the segment is
+    /// then sampled every 0.9 cell in the submap frame.
+    fn crosses_blocked(&self, o: usize, ta: &TileFrame, tb: &TileFrame) -> bool {
         let s = &self.submaps[o];
         if s.blocked.levels.is_empty() {
             return false;
         }
+        let d = tb.centre - ta.centre;
+        let (t0, t1) = (0.0, 1.0);
         let inv = match s.submap_from_world {
             Some(m) => m,
             None => match s.world_from_submap.try_inverse() {
@@ -498,13 +502,17 @@ impl PlacesLayer {
                 None => return false,
             },
         };
-        let step = 0.5 * s.blocked.cell * s.scale;
-        let k = ((q - p).norm() / step).ceil().clamp(1.0, 4096.0) as usize;
-        (0..=k).any(|i| {
-            let x = p + (q - p) * (i as f64 / k as f64);
+        let map = |x: &Point3<f64>| {
             let h = inv * x.to_homogeneous();
-            h.w > 0.0 && s.blocked.blocked(&Point3::from(h.xyz() / h.w))
-        })
+            (h.w > 0.0).then(|| Point3::from(h.xyz() / h.w))
+        };
+        let (Some(a), Some(b)) = (map(&(ta.centre + d * t0)), map(&(ta.centre + d * t1))) else {
+            return false;
+        };
+        let k = ((b - a).norm() / (0.9 * s.blocked.cell))
+            .ceil()
+            .clamp(1.0, 4096.0) as usize;
+        (0..=k).any(|i| s.blocked.blocked(&(a + (b - a) * (i as f64 / k as f64))))
     }
 
     fn edge_length(&self, a: &TileFrame, b: &TileFrame) -> Option<f64> {
@@ -618,8 +626,9 @@ impl PlacesLayer {
                 let rb = self.tile(r);
                 if let Some(nb) = rb.node
                     && let Some(d) = self.edge_length(&a, &rb.world)
-                    && !self.crosses_blocked(unpack(t).0, &a.centre, &rb.world.centre)
-                    && !self.crosses_blocked(unpack(r).0, &a.centre, &rb.world.centre)
+                    && !self.crosses_blocked(unpack(t).0, &a, &rb.world)
+                    && (unpack(r).0 == unpack(t).0
+                        || !self.crosses_blocked(unpack(r).0, &a, &rb.world))
                 {
                     new_edges.push((na, nb, d));
                 }

@@ -24,7 +24,8 @@
 //! holds at least `min_quadrant_points` ground points, and no mask bit of its cells lies in
 //! `(m + overhang_min, m + overhang_max]` above its height `m` (the mean height of its ground
 //! points: tiles are not flattened onto the plane, so ramps, stairs and storeys keep their geometry).
-//! Heights in the mask are resolved to `(level_spacing + overhang_max) / 128` (2.7 cm with the
+//! Heights in the mask are binned relative to the level, in 128 bins over
+//! `(-level_spacing / 2 + overhang_min, level_spacing / 2 + overhang_max]` (2.7 cm with the
 //! defaults): a bin counts when its centre lies in the band.
 //!
 //! **Placement.** First the regular grid: the lattice phase `(p mod S, q mod S)` holding the most
@@ -143,6 +144,10 @@ struct Level {
     count: Vec<u32>,
     hsum: Vec<f64>,
     mask: Vec<u128>,
+    /// Height bins of the masks: bin `k` holds heights in `blo + [k, k + 1) bw`.
+    blo: f64,
+    bw: f64,
+    ibw: f64,
     /// Box bounds while sizing (absolute cells).
     lo: (i32, i32),
     hi: (i32, i32),
@@ -154,6 +159,11 @@ impl Level {
         let (di, dj) = (i - self.i0, j - self.j0);
         (di >= 0 && dj >= 0 && (di as usize) < self.w && (dj as usize) < self.h)
             .then(|| dj as usize * self.w + di as usize)
+    }
+    #[inline(always)]
+    fn bin(&self, h: f64) -> Option<u32> {
+        let t = (h - self.blo) * self.ibw;
+        (0.0..BINS).contains(&t).then_some(t as u32)
     }
 }
 
@@ -189,61 +199,131 @@ fn box_sum<T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T>>(
 /// `wp = w - s + 1`), separably: rows, then columns.
 fn window_or(mask: &[u128], w: usize, h: usize, s: usize) -> Vec<u128> {
     let (wp, hp) = (w + 1 - s, h + 1 - s);
+    // van Herk / Gil-Werman: per block of `s`, prefix ORs `g` and suffix ORs `f`; the window
+    // `[p, p + s)` is `f[p] | g[p + s - 1]` (three ORs per element whatever `s`).
+    fn pass(src: &[u128], n: usize, s: usize, f: &mut [u128], g: &mut [u128], out: &mut [u128]) {
+        for b in (0..n).step_by(s) {
+            let e = (b + s).min(n);
+            let mut acc = 0u128;
+            for i in b..e {
+                acc |= src[i];
+                g[i] = acc;
+            }
+            acc = 0;
+            for i in (b..e).rev() {
+                acc |= src[i];
+                f[i] = acc;
+            }
+        }
+        for (p, o) in out.iter_mut().enumerate() {
+            *o = f[p] | g[p + s - 1];
+        }
+    }
+    let mut f = vec![0u128; w];
+    let mut g = vec![0u128; w];
     let mut rows = vec![0u128; wp * h];
     for j in 0..h {
-        let src = &mask[j * w..(j + 1) * w];
-        let dst = &mut rows[j * wp..(j + 1) * wp];
-        for (p, d) in dst.iter_mut().enumerate() {
-            *d = src[p..p + s].iter().fold(0, |a, &b| a | b);
+        pass(
+            &mask[j * w..(j + 1) * w],
+            w,
+            s,
+            &mut f,
+            &mut g,
+            &mut rows[j * wp..(j + 1) * wp],
+        );
+    }
+    // columns: the same, with whole rows as the elements
+    let mut gg = vec![0u128; wp * h];
+    let mut ff = vec![0u128; wp * h];
+    for b in (0..h).step_by(s) {
+        let e = (b + s).min(h);
+        gg[b * wp..(b + 1) * wp].copy_from_slice(&rows[b * wp..(b + 1) * wp]);
+        for i in b + 1..e {
+            let (prev, cur) = gg.split_at_mut(i * wp);
+            let prev = &prev[(i - 1) * wp..];
+            for ((c, &p), &x) in cur[..wp]
+                .iter_mut()
+                .zip(prev)
+                .zip(&rows[i * wp..(i + 1) * wp])
+            {
+                *c = p | x;
+            }
+        }
+        ff[(e - 1) * wp..e * wp].copy_from_slice(&rows[(e - 1) * wp..e * wp]);
+        for i in (b..e - 1).rev() {
+            let (cur, next) = ff.split_at_mut((i + 1) * wp);
+            let cur = &mut cur[i * wp..];
+            for ((c, &n), &x) in cur
+                .iter_mut()
+                .zip(&next[..wp])
+                .zip(&rows[i * wp..(i + 1) * wp])
+            {
+                *c = n | x;
+            }
         }
     }
     let mut out = vec![0u128; wp * hp];
     for q in 0..hp {
-        let dst = &mut out[q * wp..(q + 1) * wp];
-        dst.copy_from_slice(&rows[q * wp..(q + 1) * wp]);
-        for k in 1..s {
-            let src = &rows[(q + k) * wp..(q + k + 1) * wp];
-            for (d, &x) in dst.iter_mut().zip(src) {
-                *d |= x;
-            }
+        let (f, g) = (
+            &ff[q * wp..(q + 1) * wp],
+            &gg[(q + s - 1) * wp..(q + s) * wp],
+        );
+        for ((o, &a), &b) in out[q * wp..(q + 1) * wp].iter_mut().zip(f).zip(g) {
+            *o = a | b;
         }
     }
     out
 }
 
-/// Binary dilation (`dilate`) or erosion by a square of half-side `r`, separably; outside the raster
-/// counts as unset.
+/// Binary dilation (`dilate`) or erosion by a square of half-side `r`, separably with running
+/// counts (rows along the row, columns as whole rows of counts); outside the raster counts as unset.
 fn morph(v: &[bool], w: usize, h: usize, r: usize, dilate: bool) -> Vec<bool> {
-    let pass = |src: &[bool], along_rows: bool| -> Vec<bool> {
-        let mut out = vec![false; w * h];
-        let (outer, inner) = if along_rows { (h, w) } else { (w, h) };
-        let at = |o: usize, i: usize| if along_rows { o * w + i } else { i * w + o };
-        for o in 0..outer {
-            // running count of set cells in the window [i - r, i + r]
-            let mut cnt = 0usize;
-            for i in 0..r.min(inner) {
-                cnt += usize::from(src[at(o, i)]);
+    let full = 2 * r + 1;
+    let keep = |cnt: usize, inside: bool| {
+        if dilate {
+            cnt > 0
+        } else {
+            inside && cnt == full
+        }
+    };
+    let mut a = vec![false; w * h];
+    for j in 0..h {
+        let (src, dst) = (&v[j * w..(j + 1) * w], &mut a[j * w..(j + 1) * w]);
+        let mut cnt: usize = src[..r.min(w)].iter().map(|&x| usize::from(x)).sum();
+        for i in 0..w {
+            if i + r < w {
+                cnt += usize::from(src[i + r]);
             }
-            for i in 0..inner {
-                if i + r < inner {
-                    cnt += usize::from(src[at(o, i + r)]);
-                }
-                if i > r {
-                    cnt -= usize::from(src[at(o, i - r - 1)]);
-                }
-                let win = (i + r).min(inner - 1) + 1 - i.saturating_sub(r);
-                let full = 2 * r + 1;
-                out[at(o, i)] = if dilate {
-                    cnt > 0
-                } else {
-                    cnt == full && win == full
-                };
+            if i > r {
+                cnt -= usize::from(src[i - r - 1]);
+            }
+            dst[i] = keep(cnt, i >= r && i + r < w);
+        }
+    }
+    let mut out = vec![false; w * h];
+    let mut cnt = vec![0u16; w];
+    for row in a.chunks_exact(w).take(r.min(h)) {
+        for (c, &x) in cnt.iter_mut().zip(row) {
+            *c += u16::from(x);
+        }
+    }
+    for j in 0..h {
+        if j + r < h {
+            for (c, &x) in cnt.iter_mut().zip(&a[(j + r) * w..(j + r + 1) * w]) {
+                *c += u16::from(x);
             }
         }
-        out
-    };
-    let a = pass(v, true);
-    pass(&a, false)
+        if j > r {
+            for (c, &x) in cnt.iter_mut().zip(&a[(j - r - 1) * w..(j - r) * w]) {
+                *c -= u16::from(x);
+            }
+        }
+        let inside = j >= r && j + r < h;
+        for (o, &c) in out[j * w..(j + 1) * w].iter_mut().zip(&cnt) {
+            *o = keep(usize::from(c), inside);
+        }
+    }
+    out
 }
 
 /// Mask of the bins `ceil(t0)..=floor(t1)` clipped to the mask.
@@ -526,6 +606,9 @@ pub(crate) fn tile_submap(
                         count: Vec::new(),
                         hsum: Vec::new(),
                         mask: Vec::new(),
+                        blo: 0.0,
+                        bw: 1.0,
+                        ibw: 1.0,
                         lo: (i32::MAX, i32::MAX),
                         hi: (i32::MIN, i32::MIN),
                     });
@@ -589,14 +672,13 @@ pub(crate) fn tile_submap(
         l.hsum = vec![0.0; cells];
         l.mask = vec![0; cells];
     }
-    // Height bins relative to a level's base `k * ls`: `(-ls / 2 + dmin, ls / 2 + dmax]`.
-    let bin_lo = -0.5 * ls + dmin;
-    let bw = (ls + dmax - dmin) / BINS;
-    let inv_bw = 1.0 / bw;
-    let bin_of = |rel: f64| -> Option<u32> {
-        let t = (rel - bin_lo) * inv_bw;
-        (0.0..BINS).contains(&t).then_some(t as u32)
-    };
+    // Height bins per level, relative to its base `k * ls`: `(-ls / 2 + dmin, ls / 2 + dmax]`.
+    for l in &mut levels {
+        let span = ls + dmax - dmin;
+        l.blo = f64::from(l.level) * ls - 0.5 * ls + dmin;
+        l.bw = span / BINS;
+        l.ibw = 1.0 / l.bw;
+    }
 
     // Pass 2: accumulate ground points (cell index kept for the keyframe pass).
     let mut cell_idx: Vec<u32> = vec![u32::MAX; pts.len()];
@@ -615,8 +697,7 @@ pub(crate) fn tile_submap(
             // a higher ground level blocks the levels below it like any other point
             let lv = levels[p.slot as usize].level;
             for l in levels.iter_mut().filter(|l| l.level < lv) {
-                if let (Some(c), Some(bit)) = (l.cell(i, j), bin_of(p.h - f64::from(l.level) * ls))
-                {
+                if let (Some(c), Some(bit)) = (l.cell(i, j), l.bin(p.h)) {
                     l.mask[c] |= 1u128 << bit;
                 }
             }
@@ -626,8 +707,7 @@ pub(crate) fn tile_submap(
     let (hmin, hmax) = levels
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), l| {
-            let base = f64::from(l.level) * ls;
-            (a.min(base + bin_lo), b.max(base + bin_lo + BINS * bw))
+            (a.min(l.blo), b.max(l.blo + BINS * l.bw))
         });
     for (index, p) in obs.other.iter().enumerate() {
         let d = p - o;
@@ -647,7 +727,7 @@ pub(crate) fn tile_submap(
         }
         let (i, j) = (cell_of(a, inv_r), cell_of(b, inv_r));
         for l in &mut levels {
-            if let (Some(c), Some(bit)) = (l.cell(i, j), bin_of(h - f64::from(l.level) * ls)) {
+            if let (Some(c), Some(bit)) = (l.cell(i, j), l.bin(h)) {
                 l.mask[c] |= 1u128 << bit;
             }
         }
@@ -657,8 +737,6 @@ pub(crate) fn tile_submap(
     // height group with bridging distance `flat_closing`.
     let flat_rho = (0.5 * params.flat_closing * inv_s / r).ceil() as usize;
     let rc = (params.observed_closing * inv_s / r).round() as usize;
-    let flat_bins = ((FLAT_SPAN * inv_s) / bw).floor() as u32;
-    let group_bins = (((FLAT_GROUP * inv_s) / bw).round() as u32).max(1);
     // Candidate validity, placement and keyframes, level by level.
     let min_q = params.min_quadrant_points.max(1);
     let blocks = (params.observed_blocks as usize).clamp(2, steps);
@@ -701,6 +779,8 @@ pub(crate) fn tile_submap(
         let hsat = sat(&l.hsum, w, h);
         let closed;
         let mask: &[u128] = if flat_rho > 0 {
+            let flat_bins = ((FLAT_SPAN * inv_s) / l.bw).floor() as u32;
+            let group_bins = (((FLAT_GROUP * inv_s) / l.bw).round() as u32).max(1);
             closed = close_flat(&l.mask, w, h, flat_rho, flat_bins, group_bins);
             &closed
         } else {
@@ -709,8 +789,9 @@ pub(crate) fn tile_submap(
         let wor = window_or(mask, w, h, steps);
         {
             // bins whose centre lies in (base + dmin, base + dmax]: evidence over the level's floor
-            let t0 = ((dmin - bin_lo) * inv_bw - 0.5).floor() + 1.0;
-            let t1 = ((dmax - bin_lo) * inv_bw - 0.5).floor();
+            let base = f64::from(l.level) * ls;
+            let t0 = f64::from(ifloor((base + dmin - l.blo) * l.ibw - 0.5) + 1);
+            let t1 = f64::from(ifloor((base + dmax - l.blo) * l.ibw - 0.5));
             let band = band_bits(t0, t1);
             let mut bits = vec![0u64; (w * h).div_ceil(64)];
             for (k, &m) in mask.iter().enumerate() {
@@ -727,33 +808,46 @@ pub(crate) fn tile_submap(
                 bits,
             });
         }
-        let base = f64::from(l.level) * ls;
         let mut valid = vec![false; wp * hp];
-        let mut height = vec![0.0f64; wp * hp];
+        let tile_height = |p: usize, q: usize| {
+            let c = box_sum(&csat, w, (p, q), (p + steps, q + steps));
+            box_sum(&hsat, w, (p, q), (p + steps, q + steps)) / f64::from(c)
+        };
         let mut phase = vec![0u32; steps * steps];
+        // Block test, separably: `occ` marks observed blocks by their lower-left cell, `rows` ANDs
+        // the `blocks` blocks along a tile's row, `ok` ANDs those along its column.
+        let (wb, hb) = (w + 1 - bs, h + 1 - bs);
+        let mut occ = vec![false; wb * hb];
+        for j in 0..hb {
+            for i in 0..wb {
+                occ[j * wb + i] = box_sum(&csat, w, (i, j), (i + bs, j + bs)) >= min_q
+                    || (rc > 0 && box_sum(&osat, w, (i, j), (i + bs, j + bs)) > 0);
+            }
+        }
+        let mut rows = vec![false; wp * hb];
+        for j in 0..hb {
+            let src = &occ[j * wb..(j + 1) * wb];
+            for (p, d) in rows[j * wp..(j + 1) * wp].iter_mut().enumerate() {
+                *d = (0..blocks).all(|k| src[p + k * bs]);
+            }
+        }
         for q in 0..hp {
             for p in 0..wp {
-                let quads_ok = (0..blocks).all(|bj| {
-                    (0..blocks).all(|bi| {
-                        let (i0, j0) = (p + bi * bs, q + bj * bs);
-                        box_sum(&csat, w, (i0, j0), (i0 + bs, j0 + bs)) >= min_q
-                            || (rc > 0 && box_sum(&osat, w, (i0, j0), (i0 + bs, j0 + bs)) > 0)
-                    })
-                });
+                let quads_ok = (0..blocks).all(|k| rows[(q + k * bs) * wp + p]);
                 if !quads_ok {
                     continue;
                 }
-                let c = box_sum(&csat, w, (p, q), (p + steps, q + steps));
-                let m = box_sum(&hsat, w, (p, q), (p + steps, q + steps)) / f64::from(c);
-                // bins whose centre lies in (m + dmin, m + dmax]
-                let t0 = ((m + dmin - base - bin_lo) * inv_bw - 0.5).floor() + 1.0;
-                let t1 = ((m + dmax - base - bin_lo) * inv_bw - 0.5).floor();
-                let band = band_bits(t0, t1);
-                if wor[q * wp + p] & band != 0 {
-                    continue;
+                let evidence = wor[q * wp + p];
+                if evidence != 0 {
+                    // bins whose centre lies in (m + dmin, m + dmax]
+                    let m = tile_height(p, q);
+                    let t0 = f64::from(ifloor((m + dmin - l.blo) * l.ibw - 0.5) + 1);
+                    let t1 = f64::from(ifloor((m + dmax - l.blo) * l.ibw - 0.5));
+                    if evidence & band_bits(t0, t1) != 0 {
+                        continue;
+                    }
                 }
                 valid[q * wp + p] = true;
-                height[q * wp + p] = m;
                 phase[((q + l.j0.rem_euclid(steps as i32) as usize) % steps) * steps
                     + (p + l.i0.rem_euclid(steps as i32) as usize) % steps] += 1;
             }
@@ -782,17 +876,42 @@ pub(crate) fn tile_submap(
             }
         }
         // Gap filling. `coverable`: cells some valid tile covers.
-        let mut coverable = vec![false; w * h];
+        // (separably: a cell is covered by a valid tile with lower-left in [c - S + 1, c])
+        let mut crow = vec![0u16; w * hp];
         for q in 0..hp {
-            for p in 0..wp {
-                if valid[q * wp + p] {
-                    for row in coverable[q * w..(q + steps) * w].chunks_exact_mut(w) {
-                        row[p..p + steps].iter_mut().for_each(|c| *c = true);
-                    }
+            let mut cnt = 0u16;
+            for i in 0..w {
+                if i < wp {
+                    cnt += u16::from(valid[q * wp + i]);
                 }
+                if i >= steps {
+                    cnt -= u16::from(valid[q * wp + i - steps]);
+                }
+                crow[q * w + i] = cnt;
+            }
+        }
+        let mut coverable = vec![false; w * h];
+        let mut cnt = vec![0u16; w];
+        for j in 0..h {
+            if j < hp {
+                for (c, &x) in cnt.iter_mut().zip(&crow[j * w..(j + 1) * w]) {
+                    *c += x;
+                }
+            }
+            if j >= steps {
+                for (c, &x) in cnt
+                    .iter_mut()
+                    .zip(&crow[(j - steps) * w..(j - steps + 1) * w])
+                {
+                    *c -= x;
+                }
+            }
+            for (o, &c) in coverable[j * w..(j + 1) * w].iter_mut().zip(&cnt) {
+                *o = c > 0;
             }
         }
         let area = (steps * steps) as u32;
+        let mut local: Vec<u32> = Vec::new();
         for cj in 0..h {
             for ci in 0..w {
                 let c = cj * w + ci;
@@ -800,15 +919,31 @@ pub(crate) fn tile_submap(
                     continue;
                 }
                 let mut best: Option<(u32, usize, usize)> = None;
-                for q in cj.saturating_sub(steps - 1)..=cj.min(hp - 1) {
-                    for p in ci.saturating_sub(steps - 1)..=ci.min(wp - 1) {
+                // local summed-area table of `covered` over the candidates' cells
+                let (q0, p0) = (cj.saturating_sub(steps - 1), ci.saturating_sub(steps - 1));
+                let (q1, p1) = (cj.min(hp - 1), ci.min(wp - 1));
+                let (lw, lh) = (p1 + steps - p0, q1 + steps - q0);
+                local.clear();
+                local.resize((lw + 1) * (lh + 1), 0);
+                for j in 0..lh {
+                    let row = &covered[(q0 + j) * w + p0..(q0 + j) * w + p0 + lw];
+                    let mut acc = 0u32;
+                    for (i, &x) in row.iter().enumerate() {
+                        acc += u32::from(x);
+                        local[(j + 1) * (lw + 1) + i + 1] = local[j * (lw + 1) + i + 1] + acc;
+                    }
+                }
+                for q in q0..=q1 {
+                    for p in p0..=p1 {
                         if !valid[q * wp + p] {
                             continue;
                         }
-                        let cov: u32 = covered[q * w..(q + steps) * w]
-                            .chunks_exact(w)
-                            .map(|row| row[p..p + steps].iter().map(|&x| u32::from(x)).sum::<u32>())
-                            .sum();
+                        let cov = box_sum(
+                            &local,
+                            lw,
+                            (p - p0, q - q0),
+                            (p - p0 + steps, q - q0 + steps),
+                        );
                         let new = area - cov;
                         if best.is_none_or(|(bn, _, _)| new > bn) {
                             best = Some((new, p, q));
@@ -870,7 +1005,7 @@ pub(crate) fn tile_submap(
             }
         }
         for (t, &(p, q)) in chosen.iter().enumerate() {
-            let m = height[q * wp + p];
+            let m = tile_height(p, q);
             let (pa, qa) = (p as i32 + l.i0, q as i32 + l.j0);
             let ca = (f64::from(pa) + s_half as f64) * r;
             let cb = (f64::from(qa) + s_half as f64) * r;
