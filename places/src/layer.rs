@@ -487,7 +487,8 @@ impl PlacesLayer {
     /// Edge criterion (symmetric in `a`, `b`).
     /// Whether the segment between two tiles' centres crosses a blocked cell of submap `o`. A
     /// projective map takes segments to segments, so only the end points are mapped; the segment is
-    /// then sampled every 0.9 cell in the submap frame.
+    /// then sampled every half cell in the submap frame (obstacle evidence can be one cell wide, with
+    /// holes where its points were sparser than the cells).
     fn crosses_blocked(&self, o: usize, ta: &TileFrame, tb: &TileFrame) -> bool {
         let s = &self.submaps[o];
         if s.blocked.levels.is_empty() {
@@ -509,7 +510,7 @@ impl PlacesLayer {
         let (Some(a), Some(b)) = (map(&(ta.centre + d * t0)), map(&(ta.centre + d * t1))) else {
             return false;
         };
-        let k = ((b - a).norm() / (0.9 * s.blocked.cell))
+        let k = ((b - a).norm() / (0.5 * s.blocked.cell))
             .ceil()
             .clamp(1.0, 4096.0) as usize;
         (0..=k).any(|i| s.blocked.blocked(&(a + (b - a) * (i as f64 / k as f64))))
