@@ -30,6 +30,9 @@ impl Adjacency {
     {
         let both = graph.is_directed();
         let bound = graph.node_bound();
+        if !both {
+            return Self::from_undirected(graph);
+        }
         let mut present = vec![false; bound];
         let mut counts = vec![0usize; bound + 1];
         for n in graph.node_identifiers() {
@@ -81,6 +84,46 @@ impl Adjacency {
             present,
             offsets,
             targets: raw,
+        }
+    }
+
+    /// Undirected graphs list every incident node from both ends: one pass collects each row
+    /// (rows come in any order; a row's neighbours are contiguous), then rows are sorted,
+    /// de-duplicated and laid out in index order.
+    fn from_undirected<G>(graph: G) -> Self
+    where
+        G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable,
+    {
+        let bound = graph.node_bound();
+        let mut present = vec![false; bound];
+        let mut span = vec![(0usize, 0usize); bound];
+        let mut raw: Vec<usize> = Vec::with_capacity(bound * 8);
+        for n in graph.node_identifiers() {
+            let i = graph.to_index(n);
+            present[i] = true;
+            let start = raw.len();
+            raw.extend(graph.neighbors(n).map(|m| graph.to_index(m)));
+            let row = &mut raw[start..];
+            row.sort_unstable();
+            span[i] = (start, raw.len());
+        }
+        let mut offsets = vec![0usize; bound + 1];
+        let mut targets = Vec::with_capacity(raw.len());
+        for i in 0..bound {
+            let (lo, hi) = span[i];
+            let mut last = usize::MAX;
+            for &j in &raw[lo..hi] {
+                if j != i && j != last {
+                    targets.push(j);
+                    last = j;
+                }
+            }
+            offsets[i + 1] = targets.len();
+        }
+        Self {
+            present,
+            offsets,
+            targets,
         }
     }
 

@@ -8,12 +8,14 @@
 //! Isolated places (`deg = 0`) have `alpha = 1` and keep their score; where
 //! `kappa_i + lambda deg(i) = 0` (only possible with `lambda = 0`) we also take `alpha_i = 1`.
 //!
-//! Solver: **Gauss-Seidel** sweeps in index order, starting from `x = s`, updating in place.
-//! Each update is a convex combination of `s_i` and current neighbour values, so every iterate
-//! (and the fixed point) stays in `[min s, max s]`. The map is a contraction in the max norm when every
+//! Solver: **successive over-relaxation** (Gauss-Seidel sweeps in index order with factor
+//! [`OMEGA`]), starting from `x = s`, updating in place. The Gauss-Seidel value is a convex
+//! combination of `s_i` and current neighbour values, so the fixed point lies in `[min s, max s]`;
+//! each over-relaxed update is clamped to that range, so every iterate stays in it too. The map is a contraction in the max norm when every
 //! connected component has a place with `alpha > 0`, so the fixed point is unique and the sweep
 //! order changes only the path to it. Stop when a whole sweep changes no value by more than
-//! `tol * (max s - min s)` (default `tol = 1e-4`, [`DEFAULT_PROPAGATION_TOL`]), or after `max_sweeps`.
+//! `tol * (max s - min s)` (default `tol = 1e-4`, [`DEFAULT_PROPAGATION_TOL`]; the change measured
+//! is the Gauss-Seidel step, before relaxation), or after `max_sweeps`.
 
 use petgraph::visit::{GraphProp, IntoNeighbors, IntoNodeIdentifiers, NodeIndexable};
 
@@ -26,6 +28,15 @@ use crate::error::{RegionsError, check_finite};
 /// sizeable fraction of the range, so smaller residuals change no in/out decision (and each decade
 /// costs about eight Gauss-Seidel sweeps on a places grid).
 pub const DEFAULT_PROPAGATION_TOL: f64 = 1e-4;
+/// Over-relaxation factor of the sweeps (successive over-relaxation; 1 = plain Gauss-Seidel).
+///
+/// The iteration matrix is a scaled random walk (`(1 - alpha_i) / deg(i)` on each edge), symmetric
+/// after a diagonal similarity, so SOR with `1 < omega < 2` converges to the same fixed point; on
+/// the 10,000-place bench graph 1.4 needs 15 sweeps to the default tolerance where plain
+/// Gauss-Seidel needs 26 (1.3: 16, 1.5: 20, 1.7: 32, 1.9: 95). Each update is clamped to
+/// `[min s, max s]` (a projection onto a box holding the fixed point), so iterates stay in the
+/// range as with plain Gauss-Seidel.
+pub const OMEGA: f64 = 1.4;
 /// Default cap on Gauss-Seidel sweeps.
 pub const DEFAULT_MAX_SWEEPS: usize = 10_000;
 
@@ -258,9 +269,11 @@ pub(crate) fn propagate_adj(
         let mut change = 0.0f64;
         for &i in &active {
             let sum: f64 = adj.neighbors(i).iter().map(|&j| x[j]).sum();
-            let v = fixed[i] + factor[i] * sum;
-            change = change.max((v - x[i]).abs());
-            x[i] = v;
+            let gs = fixed[i] + factor[i] * sum;
+            let step = gs - x[i];
+            change = change.max(step.abs());
+            // over-relaxed, projected back onto [min s, max s] (which holds the fixed point)
+            x[i] = (x[i] + OMEGA * step).clamp(lo, hi);
         }
         if change <= stop {
             converged = true;
