@@ -42,6 +42,13 @@ pub struct QueryConfig {
     pub occlusion_tolerance: f64,
     /// Fused instances keep at most this many points (regular subsampling).
     pub max_instance_points: usize,
+    /// A candidate whose camera centre lies within this distance (metres) of one where the
+    /// segmenter found nothing, looking within [`Self::empty_view_angle_deg`] of its direction,
+    /// is skipped as a near-duplicate view: consecutive keyframes rank alike, and without this
+    /// the walk spends its segmenter calls on one viewpoint (our choice: 0.5 m; 0 disables).
+    pub empty_view_radius_m: f64,
+    /// See [`Self::empty_view_radius_m`] (our choice: 20 degrees).
+    pub empty_view_angle_deg: f64,
 }
 
 impl Default for QueryConfig {
@@ -57,6 +64,8 @@ impl Default for QueryConfig {
             fuse_overlap: 0.25,
             occlusion_tolerance: 0.05,
             max_instance_points: 20_000,
+            empty_view_radius_m: 0.5,
+            empty_view_angle_deg: 20.0,
         }
     }
 }
@@ -125,6 +134,8 @@ pub struct QueryStats {
     pub skipped_seen: usize,
     /// Candidates skipped because their node has no transform yet.
     pub skipped_unposed: usize,
+    /// Candidates skipped as near-duplicates of a view where the segmenter found nothing.
+    pub skipped_similar_empty: usize,
     /// Segmenter calls.
     pub segmenter_calls: usize,
     /// Masks above the score threshold that gave points.
@@ -493,6 +504,15 @@ impl ObjectMemory {
         };
         let mut instances: Vec<ObjectInstance> = Vec::new();
         let mut empty_run = 0usize;
+        // camera centre and optical axis of every view that gave no mask
+        let mut empty_views: Vec<(Point3<f64>, Vector3<f64>)> = Vec::new();
+        let cos_max = cfg.empty_view_angle_deg.to_radians().cos();
+        let view = |m: &Matrix4<f64>| -> Option<(Point3<f64>, Vector3<f64>)> {
+            let c = transform_point(m, &Point3::origin())?;
+            let f = transform_point(m, &Point3::new(0.0, 0.0, 1.0))?;
+            let d = (f - c).try_normalize(1e-12)?;
+            Some((c, d))
+        };
         for &(c, similarity) in cands {
             if stats.segmenter_calls >= cfg.max_segmenter_calls
                 || empty_run >= cfg.max_consecutive_empty
@@ -512,6 +532,16 @@ impl ObjectMemory {
                 stats.skipped_unposed += 1;
                 continue;
             };
+            let this_view = view(&world_from_camera);
+            if cfg.empty_view_radius_m > 0.0
+                && let Some((pc, dc)) = this_view
+                && empty_views.iter().any(|(p, d)| {
+                    (p - pc).norm() <= cfg.empty_view_radius_m && d.dot(&dc) >= cos_max
+                })
+            {
+                stats.skipped_similar_empty += 1;
+                continue;
+            }
             // depth is read only when some mapped instance falls in this frustum
             let mut depth: Option<FloatImage> = None;
             let mut seen = false;
@@ -552,6 +582,7 @@ impl ObjectMemory {
                 .collect();
             if kept.is_empty() {
                 empty_run += 1;
+                empty_views.extend(this_view);
                 continue;
             }
             let depth = match depth {

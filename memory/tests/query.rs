@@ -319,3 +319,45 @@ fn cache_survives_reopen_and_follows_moved_nodes() {
     assert!(again.load_cache(&cache).is_err());
     assert!(again.cached("keyboard").is_some());
 }
+
+#[test]
+fn near_duplicates_of_empty_views_are_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = world();
+    let seg = MockSegmenter {
+        world: &w,
+        min_pixels: 20,
+        calls: Default::default(),
+    };
+    // keyframe 6 looks at the sofa, away from the desk (no keyboard); offered twice, then a desk
+    // view (3)
+    let cands = [(6u32, 0.9f32), (6, 0.89), (3, 0.88)];
+    let mut mem = build(dir.path(), &w);
+    let strict = QueryConfig {
+        max_consecutive_empty: 2,
+        empty_view_radius_m: 0.0,
+        ..*mem.config()
+    };
+    let off = ObjectMemory::new(KeyframeStore::open(dir.path()).unwrap(), strict);
+    let mut nodes = Vec::new();
+    for k in 0..mem.store().len() as u64 {
+        nodes.push((k, mem.store().world_from_node(k).unwrap()));
+    }
+    let mut off = off;
+    off.set_world_from_nodes(&nodes).unwrap();
+    let (r, stats) = off.resolve("keyboard", &cands, &seg).unwrap();
+    assert!(
+        matches!(r, QueryResult::NotPresent),
+        "two empty calls end the walk: {stats:?}"
+    );
+    assert_eq!(stats.segmenter_calls, 2);
+    let on = QueryConfig {
+        empty_view_radius_m: 0.5,
+        ..strict
+    };
+    mem = ObjectMemory::new(mem.into_store(), on);
+    let (r, stats) = mem.resolve("keyboard", &cands, &seg).unwrap();
+    assert_eq!(stats.skipped_similar_empty, 1);
+    assert_eq!(stats.segmenter_calls, 2);
+    assert!(matches!(r, QueryResult::Found(_)), "{stats:?}");
+}
