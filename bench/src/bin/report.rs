@@ -1040,6 +1040,8 @@ fn git_state() -> String {
             "--untracked-files=no",
             "--",
             "bench",
+            // the report's own plots are rewritten by this run before this check
+            ":(exclude)bench/report",
         ],
     );
     let ours = if ours.is_empty() {
