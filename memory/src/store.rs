@@ -277,22 +277,7 @@ impl KeyframeStore {
     /// Opens an existing map folder, repairing an interrupted write (see [`Self::recovery`]).
     pub fn open(root: impl AsRef<Path>) -> Result<Self> {
         let root = root.as_ref().to_path_buf();
-        let hpath = root.join(HEADER_FILE);
-        let header: Header =
-            serde_json::from_slice(&read_all(&hpath)?).map_err(|source| MemoryError::Json {
-                what: hpath.display().to_string(),
-                source,
-            })?;
-        if header.format != FORMAT_NAME || header.version != STORE_VERSION {
-            return Err(MemoryError::Format {
-                path: hpath,
-                message: format!(
-                    "format {} version {}, expected {FORMAT_NAME} {STORE_VERSION}",
-                    header.format, header.version
-                ),
-            });
-        }
-        let dim = header.dim;
+        let dim = read_header(&root)?.dim;
         let lpath = root.join(LOG_FILE);
         let bytes = read_all(&lpath)?;
         let (keyframes, embeddings, good_len) = parse_log(&lpath, &bytes, dim)?;
@@ -338,18 +323,7 @@ impl KeyframeStore {
                 });
             }
         }
-        let npath = root.join(NODES_FILE);
-        let mut nodes = HashMap::new();
-        if npath.exists() {
-            let nf: NodesFile =
-                serde_json::from_slice(&read_all(&npath)?).map_err(|source| MemoryError::Json {
-                    what: npath.display().to_string(),
-                    source,
-                })?;
-            for n in nf.nodes {
-                nodes.insert(n.id, Matrix4::from_row_slice(&n.world_from_node));
-            }
-        }
+        let nodes = read_nodes(&root)?;
         // remove a stale nodes.json.tmp from an interrupted rewrite
         let _ = fs::remove_file(root.join("nodes.json.tmp"));
         Ok(Self {
@@ -374,22 +348,7 @@ impl KeyframeStore {
     /// rename).
     pub fn open_read_only(root: impl AsRef<Path>, max_keyframes: Option<usize>) -> Result<Self> {
         let root = root.as_ref().to_path_buf();
-        let hpath = root.join(HEADER_FILE);
-        let header: Header =
-            serde_json::from_slice(&read_all(&hpath)?).map_err(|source| MemoryError::Json {
-                what: hpath.display().to_string(),
-                source,
-            })?;
-        if header.format != FORMAT_NAME || header.version != STORE_VERSION {
-            return Err(MemoryError::Format {
-                path: hpath,
-                message: format!(
-                    "format {} version {}, expected {FORMAT_NAME} {STORE_VERSION}",
-                    header.format, header.version
-                ),
-            });
-        }
-        let dim = header.dim;
+        let dim = read_header(&root)?.dim;
         let lpath = root.join(LOG_FILE);
         let bytes = read_all(&lpath)?;
         let (mut keyframes, mut embeddings, _) = parse_log(&lpath, &bytes, dim)?;
@@ -399,18 +358,7 @@ impl KeyframeStore {
             keyframes.truncate(n);
             embeddings.truncate(n * dim);
         }
-        let npath = root.join(NODES_FILE);
-        let mut nodes = HashMap::new();
-        if npath.exists() {
-            let nf: NodesFile =
-                serde_json::from_slice(&read_all(&npath)?).map_err(|source| MemoryError::Json {
-                    what: npath.display().to_string(),
-                    source,
-                })?;
-            for n in nf.nodes {
-                nodes.insert(n.id, Matrix4::from_row_slice(&n.world_from_node));
-            }
-        }
+        let nodes = read_nodes(&root)?;
         Ok(Self {
             root,
             dim,
@@ -847,6 +795,43 @@ fn u32_at(b: &[u8], at: usize) -> Option<u32> {
 }
 
 /// Parses the log; returns the committed records and the length of the valid prefix.
+/// Reads and checks `memory.json` (format name and version).
+fn read_header(root: &Path) -> Result<Header> {
+    let hpath = root.join(HEADER_FILE);
+    let header: Header =
+        serde_json::from_slice(&read_all(&hpath)?).map_err(|source| MemoryError::Json {
+            what: hpath.display().to_string(),
+            source,
+        })?;
+    if header.format != FORMAT_NAME || header.version != STORE_VERSION {
+        return Err(MemoryError::Format {
+            path: hpath,
+            message: format!(
+                "format {} version {}, expected {FORMAT_NAME} {STORE_VERSION}",
+                header.format, header.version
+            ),
+        });
+    }
+    Ok(header)
+}
+
+/// Reads `nodes.json` (no file: no node transforms yet).
+fn read_nodes(root: &Path) -> Result<HashMap<NodeId, Matrix4<f64>>> {
+    let npath = root.join(NODES_FILE);
+    let mut nodes = HashMap::new();
+    if npath.exists() {
+        let nf: NodesFile =
+            serde_json::from_slice(&read_all(&npath)?).map_err(|source| MemoryError::Json {
+                what: npath.display().to_string(),
+                source,
+            })?;
+        for n in nf.nodes {
+            nodes.insert(n.id, Matrix4::from_row_slice(&n.world_from_node));
+        }
+    }
+    Ok(nodes)
+}
+
 fn parse_log(
     path: &Path,
     bytes: &[u8],
