@@ -23,9 +23,12 @@
 //! corner and level the source window (image, `Ix`, `Iy`, in structure-of-arrays rows padded to 8
 //! lanes with zero gradients) and `G` are sampled once with hoisted bilinear weights; an iteration
 //! resamples only the target window, fused with the mismatch sum, without allocating. Corners run in
-//! row-band order (cache reuse) over rayon in chunks of 64; on x86-64 CPUs with AVX2 + FMA the same
-//! code runs as an AVX2 + FMA build (runtime detection), elsewhere (aarch64 NEON, older x86) as
-//! the portable build.
+//! row-band order (cache reuse) over rayon in chunks of 64. On x86-64 CPUs with AVX2 + FMA (run-time
+//! detection) the three window kernels (sampling, `G`, mismatch) are explicit AVX2 + FMA code with
+//! one accumulator register per 8-column chunk of a window row (3 for the 21-pixel window), inlined
+//! into an AVX2 build of the whole loop; elsewhere (aarch64 NEON, older x86) the portable kernels
+//! run, plain Rust that the compiler vectorizes, with the same operation order (a unit test checks
+//! that both give the same tracks).
 
 use std::sync::OnceLock;
 
@@ -419,6 +422,317 @@ fn lerp<const F: bool>(r0: &[f32], r1: &[f32], c: usize, w: &[f32; 4]) -> [f32; 
     o
 }
 
+/// The window kernels of the tracker: the bilinear sampling of a window that lies inside the stored
+/// plane, the Gram matrix `G` of the source gradients, and the fused mismatch sum `b` of one
+/// iteration. [`Portable`] is plain Rust that the compiler vectorizes for the target (SSE2 on
+/// x86-64, NEON on aarch64); [`avx2::Avx2`] is the same arithmetic in explicit AVX2 + FMA
+/// intrinsics with `NC` accumulator registers per sum (the compiler's vectorizer splits loop-carried
+/// array accumulators into scalars, which made `G` a scalar loop).
+trait Kernels: Copy {
+    /// `out[j * stride + i]`, `i < stride`, `j < win`: the bilinear samples of the window at `bl`
+    /// (fast path: rows of `stride + 1` samples and `win + 1` rows lie in `p`).
+    fn sample(self, p: &Padded, bl: &Bilinear, stride: usize, win: usize, out: &mut [f32]);
+
+    /// Zeroes the gradient columns past the window (`mask` on each row's last chunk) and returns
+    /// `G = (sum Ix^2, sum Ix Iy, sum Iy^2)`.
+    fn gram(
+        self,
+        gxw: &mut [f32],
+        gyw: &mut [f32],
+        stride: usize,
+        mask: &[f32; LANES],
+    ) -> (f32, f32, f32);
+
+    /// `b = sum_W (J(x) - I(x)) [Ix, Iy]` with `J` sampled at `bl` in `p` (fast path).
+    fn mismatch(self, p: &Padded, bl: &Bilinear, stride: usize, w: &SourceWindow<'_>)
+    -> (f32, f32);
+}
+
+/// The sampled source window: image and gradients, rows of `stride` values.
+struct SourceWindow<'a> {
+    iw: &'a [f32],
+    gxw: &'a [f32],
+    gyw: &'a [f32],
+    win: usize,
+}
+
+/// Plain-Rust kernels (`F`: fused multiply-add, true where the target always has it).
+#[derive(Debug, Clone, Copy)]
+struct Portable<const F: bool>;
+
+impl<const F: bool> Kernels for Portable<F> {
+    #[inline(always)]
+    fn sample(self, p: &Padded, bl: &Bilinear, stride: usize, win: usize, out: &mut [f32]) {
+        for (j, o) in out.chunks_exact_mut(stride).take(win).enumerate() {
+            let r = (bl.y0 as usize + j) * p.pw + bl.x0 as usize;
+            bilinear_row::<F>(
+                &p.data[r..r + stride + 1],
+                &p.data[r + p.pw..r + p.pw + stride + 1],
+                &bl.w,
+                o,
+            );
+        }
+    }
+
+    #[inline(always)]
+    fn gram(
+        self,
+        gxw: &mut [f32],
+        gyw: &mut [f32],
+        stride: usize,
+        mask: &[f32; LANES],
+    ) -> (f32, f32, f32) {
+        for o in gxw
+            .chunks_exact_mut(stride)
+            .chain(gyw.chunks_exact_mut(stride))
+        {
+            let last = o.len() - LANES;
+            for (v, m) in o[last..].iter_mut().zip(mask) {
+                *v *= m;
+            }
+        }
+        let (mut a11, mut a12, mut a22) = ([0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES]);
+        for (xc, yc) in gxw.chunks_exact(LANES).zip(gyw.chunks_exact(LANES)) {
+            for l in 0..LANES {
+                a11[l] = madd::<F>(xc[l], xc[l], a11[l]);
+                a12[l] = madd::<F>(xc[l], yc[l], a12[l]);
+                a22[l] = madd::<F>(yc[l], yc[l], a22[l]);
+            }
+        }
+        (a11.iter().sum(), a12.iter().sum(), a22.iter().sum())
+    }
+
+    #[inline(always)]
+    fn mismatch(
+        self,
+        p: &Padded,
+        bl: &Bilinear,
+        stride: usize,
+        s: &SourceWindow<'_>,
+    ) -> (f32, f32) {
+        let (mut b1, mut b2) = ([0.0f32; LANES], [0.0f32; LANES]);
+        let w = bl.w;
+        for j in 0..s.win {
+            let r = (bl.y0 as usize + j) * p.pw + bl.x0 as usize;
+            let r0 = &p.data[r..r + stride + 1];
+            let r1 = &p.data[r + p.pw..r + p.pw + stride + 1];
+            let row = j * stride..(j + 1) * stride;
+            for (c, ((ic, xc), yc)) in s.iw[row.clone()]
+                .chunks_exact(LANES)
+                .zip(s.gxw[row.clone()].chunks_exact(LANES))
+                .zip(s.gyw[row].chunks_exact(LANES))
+                .enumerate()
+            {
+                let jv = lerp::<F>(r0, r1, c, &w);
+                for l in 0..LANES {
+                    let d = jv[l] - ic[l];
+                    b1[l] = madd::<F>(d, xc[l], b1[l]);
+                    b2[l] = madd::<F>(d, yc[l], b2[l]);
+                }
+            }
+        }
+        (b1.iter().sum(), b2.iter().sum())
+    }
+}
+
+/// The portable kernels of this target: fused multiply-add where every CPU of the architecture has
+/// it (aarch64), separate operations elsewhere (baseline x86-64 has no FMA).
+type PortableKernels = Portable<{ cfg!(target_arch = "aarch64") }>;
+
+/// AVX2 + FMA kernels (x86-64, selected at run time).
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx2 {
+    use std::arch::x86_64::{
+        __m256, _mm_add_ps, _mm_cvtss_f32, _mm_hadd_ps, _mm256_add_ps, _mm256_castps256_ps128,
+        _mm256_extractf128_ps, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_mul_ps, _mm256_set1_ps,
+        _mm256_setzero_ps, _mm256_storeu_ps, _mm256_sub_ps,
+    };
+
+    use super::{Bilinear, Kernels, LANES, Padded, SourceWindow};
+
+    /// AVX2 + FMA kernels for rows of `NC` chunks of [`LANES`] (`stride = NC * LANES`). A value of
+    /// this type exists only where the running CPU has AVX2 and FMA ([`Avx2::detect`]).
+    #[derive(Debug, Clone, Copy)]
+    pub(super) struct Avx2<const NC: usize> {
+        _private: (),
+    }
+
+    impl<const NC: usize> Avx2<NC> {
+        /// The kernels, if the CPU has AVX2 and FMA.
+        pub(super) fn detect() -> Option<Self> {
+            (std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma"))
+            .then_some(Self { _private: () })
+        }
+    }
+
+    /// `s[o..o + 8]` as a vector.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn ld(s: &[f32], o: usize) -> __m256 {
+        let a = &s[o..o + LANES];
+        // SAFETY: `a` is 8 readable f32 (unaligned load).
+        unsafe { _mm256_loadu_ps(a.as_ptr()) }
+    }
+
+    /// Stores `v` to `s[o..o + 8]`.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn st(s: &mut [f32], o: usize, v: __m256) {
+        let a = &mut s[o..o + LANES];
+        // SAFETY: `a` is 8 writable f32 (unaligned store).
+        unsafe { _mm256_storeu_ps(a.as_mut_ptr(), v) }
+    }
+
+    /// Sum of the lanes of the `NC` vectors.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn hsum<const NC: usize>(v: &[__m256; NC]) -> f32 {
+        let mut t = _mm256_setzero_ps();
+        for x in v {
+            t = _mm256_add_ps(t, *x);
+        }
+        let s = _mm_add_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps::<1>(t));
+        let s = _mm_hadd_ps(s, s);
+        _mm_cvtss_f32(_mm_hadd_ps(s, s))
+    }
+
+    /// The bilinear weights, broadcast.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn weights(bl: &Bilinear) -> [__m256; 4] {
+        [
+            _mm256_set1_ps(bl.w[0]),
+            _mm256_set1_ps(bl.w[1]),
+            _mm256_set1_ps(bl.w[2]),
+            _mm256_set1_ps(bl.w[3]),
+        ]
+    }
+
+    /// Chunk at `s` of the bilinear row between the stored rows `r0` and `r1` (same operation
+    /// order as the portable `lerp`).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn lerp(r0: &[f32], r1: &[f32], s: usize, w: &[__m256; 4]) -> __m256 {
+        _mm256_fmadd_ps(
+            w[3],
+            ld(r1, s + 1),
+            _mm256_fmadd_ps(
+                w[2],
+                ld(r1, s),
+                _mm256_fmadd_ps(w[1], ld(r0, s + 1), _mm256_mul_ps(w[0], ld(r0, s))),
+            ),
+        )
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn sample<const NC: usize>(p: &Padded, bl: &Bilinear, win: usize, out: &mut [f32]) {
+        let n = NC * LANES;
+        let w = weights(bl);
+        let base = bl.y0 as usize * p.pw + bl.x0 as usize;
+        for (j, o) in out.chunks_exact_mut(n).take(win).enumerate() {
+            let r = base + j * p.pw;
+            let r0 = &p.data[r..r + n + 1];
+            let r1 = &p.data[r + p.pw..r + p.pw + n + 1];
+            for c in 0..NC {
+                st(o, c * LANES, lerp(r0, r1, c * LANES, &w));
+            }
+        }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn gram<const NC: usize>(
+        gxw: &mut [f32],
+        gyw: &mut [f32],
+        mask: &[f32; LANES],
+    ) -> (f32, f32, f32) {
+        let n = NC * LANES;
+        let m = ld(mask, 0);
+        let z = _mm256_setzero_ps();
+        let (mut a11, mut a12, mut a22) = ([z; NC], [z; NC], [z; NC]);
+        for (xr, yr) in gxw.chunks_exact_mut(n).zip(gyw.chunks_exact_mut(n)) {
+            for c in 0..NC {
+                let (mut x, mut y) = (ld(xr, c * LANES), ld(yr, c * LANES));
+                if c == NC - 1 {
+                    x = _mm256_mul_ps(x, m);
+                    y = _mm256_mul_ps(y, m);
+                    st(xr, c * LANES, x);
+                    st(yr, c * LANES, y);
+                }
+                a11[c] = _mm256_fmadd_ps(x, x, a11[c]);
+                a12[c] = _mm256_fmadd_ps(x, y, a12[c]);
+                a22[c] = _mm256_fmadd_ps(y, y, a22[c]);
+            }
+        }
+        (hsum(&a11), hsum(&a12), hsum(&a22))
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn mismatch<const NC: usize>(p: &Padded, bl: &Bilinear, s: &SourceWindow<'_>) -> (f32, f32) {
+        let n = NC * LANES;
+        let w = weights(bl);
+        let base = bl.y0 as usize * p.pw + bl.x0 as usize;
+        let z = _mm256_setzero_ps();
+        let (mut b1, mut b2) = ([z; NC], [z; NC]);
+        let rows =
+            s.iw.chunks_exact(n)
+                .zip(s.gxw.chunks_exact(n))
+                .zip(s.gyw.chunks_exact(n))
+                .take(s.win);
+        for (j, ((ir, xr), yr)) in rows.enumerate() {
+            let r = base + j * p.pw;
+            let r0 = &p.data[r..r + n + 1];
+            let r1 = &p.data[r + p.pw..r + p.pw + n + 1];
+            for c in 0..NC {
+                let o = c * LANES;
+                let d = _mm256_sub_ps(lerp(r0, r1, o, &w), ld(ir, o));
+                b1[c] = _mm256_fmadd_ps(d, ld(xr, o), b1[c]);
+                b2[c] = _mm256_fmadd_ps(d, ld(yr, o), b2[c]);
+            }
+        }
+        (hsum(&b1), hsum(&b2))
+    }
+
+    impl<const NC: usize> Kernels for Avx2<NC> {
+        #[inline(always)]
+        fn sample(self, p: &Padded, bl: &Bilinear, stride: usize, win: usize, out: &mut [f32]) {
+            debug_assert_eq!(stride, NC * LANES);
+            // SAFETY: `self` exists only where the CPU has AVX2 and FMA (`Avx2::detect`).
+            unsafe { sample::<NC>(p, bl, win, out) }
+        }
+
+        #[inline(always)]
+        fn gram(
+            self,
+            gxw: &mut [f32],
+            gyw: &mut [f32],
+            stride: usize,
+            mask: &[f32; LANES],
+        ) -> (f32, f32, f32) {
+            debug_assert_eq!(stride, NC * LANES);
+            // SAFETY: as in `sample`.
+            unsafe { gram::<NC>(gxw, gyw, mask) }
+        }
+
+        #[inline(always)]
+        fn mismatch(
+            self,
+            p: &Padded,
+            bl: &Bilinear,
+            stride: usize,
+            s: &SourceWindow<'_>,
+        ) -> (f32, f32) {
+            debug_assert_eq!(stride, NC * LANES);
+            // SAFETY: as in `sample`.
+            unsafe { mismatch::<NC>(p, bl, s) }
+        }
+    }
+}
+
 /// Per-thread scratch of the tracker: the source window (image, gradients) in structure-of-arrays
 /// form with rows of `stride` values (`stride` = window rounded up to [`LANES`]; the extra columns
 /// have zero gradients, so they add nothing), and a target window for the slow path.
@@ -448,103 +762,72 @@ impl Scratch {
         }
     }
 
+    /// Whether the window at `bl` can be read from `p` without clamping.
+    #[inline(always)]
+    fn fast(&self, p: &Padded, bl: &Bilinear) -> bool {
+        self.win <= MAX_FAST_WINDOW && bl.fits(p, self.stride, self.win)
+    }
+
     /// Samples the source window at `bl` from `level` and returns `G = (a11, a12, a22)`.
     #[inline(always)]
-    fn load_source<const F: bool>(&mut self, level: Level<'_>, bl: &Bilinear) -> (f32, f32, f32) {
+    fn load_source<K: Kernels>(
+        &mut self,
+        k: K,
+        level: Level<'_>,
+        bl: &Bilinear,
+    ) -> (f32, f32, f32) {
         let (win, stride) = (self.win, self.stride);
-        let fast = win <= MAX_FAST_WINDOW && bl.fits(level.img, stride, win);
+        let fast = self.fast(level.img, bl);
         for (plane, out) in [
             (level.img, &mut self.iw),
             (level.gx, &mut self.gxw),
             (level.gy, &mut self.gyw),
         ] {
-            for (j, o) in out.chunks_exact_mut(stride).enumerate() {
-                if fast {
-                    let r = (bl.y0 as usize + j) * plane.pw + bl.x0 as usize;
-                    bilinear_row::<F>(
-                        &plane.data[r..r + stride + 1],
-                        &plane.data[r + plane.pw..r + plane.pw + stride + 1],
-                        &bl.w,
-                        o,
-                    );
-                } else {
+            if fast {
+                k.sample(plane, bl, stride, win, out);
+            } else {
+                for (j, o) in out.chunks_exact_mut(stride).enumerate() {
                     for (i, v) in o.iter_mut().enumerate().take(win) {
                         *v = bl.clamped(plane, i, j);
                     }
                 }
-                // zero the columns past the window (fixed size: no memset call)
-                let last = o.len() - LANES;
-                if let Ok(t) = <&mut [f32; LANES]>::try_from(&mut o[last..]) {
-                    for (v, m) in t.iter_mut().zip(&self.tail_mask) {
-                        *v *= m;
-                    }
-                }
             }
         }
-        let (mut a11, mut a12, mut a22) = ([0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES]);
-        for (xc, yc) in self
-            .gxw
-            .chunks_exact(LANES)
-            .zip(self.gyw.chunks_exact(LANES))
-        {
-            let (Ok(xc), Ok(yc)) = (<&[f32; LANES]>::try_from(xc), <&[f32; LANES]>::try_from(yc))
-            else {
-                continue;
-            };
-            for l in 0..LANES {
-                a11[l] = madd::<F>(xc[l], xc[l], a11[l]);
-                a12[l] = madd::<F>(xc[l], yc[l], a12[l]);
-                a22[l] = madd::<F>(yc[l], yc[l], a22[l]);
-            }
-        }
-        (a11.iter().sum(), a12.iter().sum(), a22.iter().sum())
+        k.gram(&mut self.gxw, &mut self.gyw, stride, &self.tail_mask)
     }
 
     /// `b = sum_W (J(x) - I(x)) [Ix, Iy]` with the target window sampled at `bl` from `plane`,
     /// fused (no window written) on the fast path.
     #[inline(always)]
-    fn mismatch<const F: bool>(&mut self, plane: &Padded, bl: &Bilinear) -> (f32, f32) {
+    fn mismatch<K: Kernels>(&mut self, k: K, plane: &Padded, bl: &Bilinear) -> (f32, f32) {
         let (win, stride) = (self.win, self.stride);
+        let fast = self.fast(plane, bl);
+        let s = SourceWindow {
+            iw: &self.iw,
+            gxw: &self.gxw,
+            gyw: &self.gyw,
+            win,
+        };
+        if fast {
+            return k.mismatch(plane, bl, stride, &s);
+        }
+        for j in 0..win {
+            for i in 0..win {
+                self.jw[j * stride + i] = bl.clamped(plane, i, j);
+            }
+        }
         let (mut b1, mut b2) = ([0.0f32; LANES], [0.0f32; LANES]);
-        if win <= MAX_FAST_WINDOW && bl.fits(plane, stride, win) {
-            let w = bl.w;
-            for j in 0..win {
-                let r = (bl.y0 as usize + j) * plane.pw + bl.x0 as usize;
-                let r0 = &plane.data[r..r + stride + 1];
-                let r1 = &plane.data[r + plane.pw..r + plane.pw + stride + 1];
-                let row = j * stride..(j + 1) * stride;
-                for (c, ((ic, xc), yc)) in self.iw[row.clone()]
-                    .chunks_exact(LANES)
-                    .zip(self.gxw[row.clone()].chunks_exact(LANES))
-                    .zip(self.gyw[row].chunks_exact(LANES))
-                    .enumerate()
-                {
-                    let jv = lerp::<F>(r0, r1, c, &w);
-                    for l in 0..LANES {
-                        let d = jv[l] - ic[l];
-                        b1[l] = madd::<F>(d, xc[l], b1[l]);
-                        b2[l] = madd::<F>(d, yc[l], b2[l]);
-                    }
-                }
-            }
-        } else {
-            for j in 0..win {
-                for i in 0..win {
-                    self.jw[j * stride + i] = bl.clamped(plane, i, j);
-                }
-            }
-            for (((jc, ic), xc), yc) in self
-                .jw
-                .chunks_exact(LANES)
-                .zip(self.iw.chunks_exact(LANES))
-                .zip(self.gxw.chunks_exact(LANES))
-                .zip(self.gyw.chunks_exact(LANES))
-            {
-                for l in 0..LANES {
-                    let d = jc[l] - ic[l];
-                    b1[l] += d * xc[l];
-                    b2[l] += d * yc[l];
-                }
+        for (((jc, ic), xc), yc) in self
+            .jw
+            .chunks_exact(LANES)
+            .zip(s.iw.chunks_exact(LANES))
+            .zip(s.gxw.chunks_exact(LANES))
+            .zip(s.gyw.chunks_exact(LANES))
+        {
+            for l in 0..LANES {
+                let d = jc[l] - ic[l];
+                b1[l] += d * xc[l];
+                b2[l] += d * yc[l];
             }
         }
         (b1.iter().sum(), b2.iter().sum())
@@ -569,6 +852,19 @@ pub fn track(
     points: &[(f32, f32)],
     guesses: Option<&[(f32, f32)]>,
     params: &LkParams,
+) -> Result<Vec<Track>> {
+    track_with(prev, next, points, guesses, params, false)
+}
+
+/// [`track`], with the portable kernels even where AVX2 + FMA are available (`portable`), so that
+/// the tests cover the code that aarch64 runs.
+fn track_with(
+    prev: &Pyramid,
+    next: &Pyramid,
+    points: &[(f32, f32)],
+    guesses: Option<&[(f32, f32)]>,
+    params: &LkParams,
+    portable: bool,
 ) -> Result<Vec<Track>> {
     if params.window < 3 || params.window.is_multiple_of(2) {
         return Err(GfmError::InvalidInput(format!(
@@ -623,6 +919,7 @@ pub fn track(
                 points: &sorted_points[range.clone()],
                 guesses: sorted_guesses.as_ref().map(|g| &g[range]),
                 params,
+                portable,
             };
             job.run(chunk);
         });
@@ -641,45 +938,57 @@ struct Chunk<'a> {
     points: &'a [(f32, f32)],
     guesses: Option<&'a [(f32, f32)]>,
     params: &'a LkParams,
+    /// Use the portable kernels even where AVX2 + FMA are available.
+    portable: bool,
 }
 
 impl Chunk<'_> {
-    /// Tracks the chunk into `out`, with the AVX2 build of the same code where the CPU has it.
+    /// Tracks the chunk into `out`, with the AVX2 + FMA kernels where the CPU has them.
     fn run(&self, out: &mut [Track]) {
         #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                #[allow(unsafe_code)]
-                // SAFETY: `run_avx2` only enables AVX2 and FMA, which the running CPU has (checked above).
-                unsafe {
-                    self.run_avx2(out)
+        if !self.portable {
+            macro_rules! avx2 {
+                ($($nc:literal)*) => {
+                    match self.params.window.div_ceil(LANES) {
+                        $($nc => {
+                            if let Some(k) = avx2::Avx2::<$nc>::detect() {
+                                #[allow(unsafe_code)]
+                                // SAFETY: `k` exists, so the CPU has AVX2 and FMA.
+                                unsafe {
+                                    self.run_avx2(k, out)
+                                };
+                                return;
+                            }
+                        })*
+                        _ => {}
+                    }
                 };
-                return;
             }
+            avx2!(1 2 3 4 5 6 7 8);
         }
-        self.run_portable::<false>(out);
+        self.run_with(PortableKernels {}, out);
     }
 
-    /// [`Chunk::run_portable`] compiled with AVX2 (8-lane loops instead of SSE2's 4).
+    /// [`Chunk::run_with`] compiled with AVX2 + FMA enabled (the whole tracking loop, so that the
+    /// kernels inline into it).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    fn run_avx2(&self, out: &mut [Track]) {
-        self.run_portable::<true>(out);
+    fn run_avx2<const NC: usize>(&self, k: avx2::Avx2<NC>, out: &mut [Track]) {
+        self.run_with(k, out);
     }
 
     /// The tracking loop; inlined into each build so that the target features apply to all of it.
     #[inline(always)]
-    fn run_portable<const F: bool>(&self, out: &mut [Track]) {
+    fn run_with<K: Kernels>(&self, k: K, out: &mut [Track]) {
         let mut scratch = Scratch::new(self.params.window);
-        for (k, o) in out.iter_mut().enumerate() {
-            *o = track_one::<F>(
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = track_one(
+                k,
                 self.src,
                 self.next,
                 self.levels,
-                self.points[k],
-                self.guesses.map(|g| g[k]),
+                self.points[i],
+                self.guesses.map(|g| g[i]),
                 self.params,
                 &mut scratch,
             );
@@ -689,7 +998,9 @@ impl Chunk<'_> {
 
 /// Pyramidal LK of one corner (see [`track`]).
 #[inline(always)]
-fn track_one<const F: bool>(
+#[allow(clippy::too_many_arguments)]
+fn track_one<K: Kernels>(
+    k: K,
     src: &[Level<'_>],
     next: &Pyramid,
     levels: usize,
@@ -729,7 +1040,7 @@ fn track_one<const F: bool>(
             next_level(&mut qx, &mut qy);
             continue;
         }
-        let (a11, a12, a22) = s.load_source::<F>(lp, &Bilinear::at(ix + b, iy + b));
+        let (a11, a12, a22) = s.load_source(k, lp, &Bilinear::at(ix + b, iy + b));
         let det = a11 * a22 - a12 * a12;
         let min_eig = (a22 + a11 - ((a11 - a22) * (a11 - a22) + 4.0 * a12 * a12).sqrt())
             / (2.0 * area * 1024.0);
@@ -752,7 +1063,7 @@ fn track_one<const F: bool>(
                 }
                 break;
             }
-            let (b1, b2) = s.mismatch::<F>(ln, &Bilinear::at(jx + b, jy + b));
+            let (b1, b2) = s.mismatch(k, ln, &Bilinear::at(jx + b, jy + b));
             let dx = (a12 * b2 - a22 * b1) * inv;
             let dy = (a12 * b1 - a11 * b2) * inv;
             qx += dx;
@@ -1120,6 +1431,56 @@ mod tests {
             "median error {}",
             errs[errs.len() / 2]
         );
+    }
+
+    #[test]
+    fn portable_kernels_agree_with_the_dispatched_ones() {
+        // the dispatched kernels are AVX2 + FMA on most x86-64 CPUs; the portable ones are what
+        // aarch64 (and x86-64 without AVX2) runs
+        let a = blob_image(200, 150, 0.0, 0.0);
+        let b = blob_image(200, 150, 4.6, 2.3);
+        let corners = good_features(&a, &CornerParams::default());
+        assert!(corners.len() > 30);
+        let (pa, pb) = (Pyramid::new(&a, 3), Pyramid::new(&b, 3));
+        for window in [5, 21, 31, 33] {
+            let p = LkParams {
+                window,
+                ..LkParams::default()
+            };
+            let fast = track(&pa, &pb, &corners, None, &p).unwrap();
+            let port = track_with(&pa, &pb, &corners, None, &p, true).unwrap();
+            let same_status = fast.iter().zip(&port).filter(|(f, q)| f.ok == q.ok).count();
+            assert!(
+                same_status as f32 >= 0.97 * corners.len() as f32,
+                "window {window}: status agreement {same_status}/{}",
+                corners.len()
+            );
+            let mut d: Vec<f32> = fast
+                .iter()
+                .zip(&port)
+                .filter(|(f, q)| f.ok && q.ok)
+                .map(|(f, q)| ((f.x - q.x).powi(2) + (f.y - q.y).powi(2)).sqrt())
+                .collect();
+            d.sort_by(f32::total_cmp);
+            eprintln!(
+                "window {window}: status {same_status}/{}, |diff| median {:.2e} p90 {:.2e} max {:.2e} px",
+                corners.len(),
+                d[d.len() / 2],
+                d[d.len() * 9 / 10],
+                d[d.len() - 1]
+            );
+            assert!(d.len() > 20, "window {window}");
+            assert!(
+                d[d.len() / 2] < 1e-4,
+                "window {window}: median {}",
+                d[d.len() / 2]
+            );
+            assert!(
+                d[d.len() * 9 / 10] < 1e-3,
+                "window {window}: p90 {}",
+                d[d.len() * 9 / 10]
+            );
+        }
     }
 
     #[test]
