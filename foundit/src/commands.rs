@@ -6,7 +6,9 @@
 //! format and folder, and the models. Later commands (`query`, `region`, `path`, resuming `map`)
 //! rebuild the same models from it. The simulator's oracles are the built-in model set: they need
 //! the world's seed and the label embedder, and they work on the simulator's own input and on
-//! sequences it wrote (TUM), where the frame poses let the oracles re-render ground truth.
+//! sequences it wrote (TUM), where the frame poses let the oracles re-render ground truth. An ONNX
+//! model set ([`crate::onnx`]) maps image folders, datasets and live input with the user's exports;
+//! its queries use its text encoder and segmenter.
 
 use std::path::{Path, PathBuf};
 
@@ -21,7 +23,7 @@ use sim::{
 };
 
 use crate::config::Config;
-use crate::dataset::{DatasetFrames, open_replica, open_tum};
+use crate::dataset::{DatasetFrames, open_images, open_replica, open_tum};
 use crate::labels::{Labels, MiniLmLabels};
 use crate::pipeline::{Mapper, PipelineError, Result};
 use crate::sim_source::{PoseBook, SimFrames, SimModels, SimSegmenter, SimTextEncoder};
@@ -84,16 +86,47 @@ pub struct SimModelSpec {
     pub posed: bool,
 }
 
-/// A `models.toml` file. Only the simulator's oracles are built in; ONNX model sets (a GFM, a
-/// CLIP-like encoder, a segmenter and a ground head, crate `gfm`) are named in the table
-/// `[onnx]` but not yet wired into `foundit map` (see the README).
+/// A `models.toml` file: exactly one of the simulator's oracles (`[sim]`) or an ONNX model set
+/// (`[onnx]`, see [`crate::onnx`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelsFile {
     /// The simulator's oracles.
     pub sim: Option<SimModelSpec>,
-    /// ONNX models (reserved).
-    pub onnx: Option<toml::Table>,
+    /// ONNX models.
+    pub onnx: Option<crate::onnx::OnnxModelSpec>,
+}
+
+impl ModelsFile {
+    /// Reads a `models.toml`; relative model paths become absolute against its folder.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|source| PipelineError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let mut m: Self = toml::from_str(&text)
+            .map_err(|e| PipelineError::Input(format!("{}: {e}", path.display())))?;
+        let base = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+        let base = std::fs::canonicalize(&base).unwrap_or(base);
+        m.onnx = m.onnx.map(|o| o.resolve(&base));
+        Ok(m)
+    }
+}
+
+/// The models of a map, as saved in its source.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ModelSpec {
+    /// The simulator's oracles.
+    Sim(SimModelSpec),
+    /// An ONNX model set (absolute paths).
+    Onnx {
+        /// The models.
+        onnx: Box<crate::onnx::OnnxModelSpec>,
+    },
 }
 
 /// How a map was made (saved in `map.json` as its source).
@@ -106,7 +139,7 @@ pub struct MapSource {
     /// Only the first this many frames of the input.
     pub frames: Option<usize>,
     /// Models.
-    pub models: SimModelSpec,
+    pub models: ModelSpec,
 }
 
 /// Where the label embedder comes from.
@@ -237,18 +270,26 @@ impl FrameSource for Limited<'_> {
     }
 }
 
-fn input_source<'a>(src: &MapSource, sw: &'a SimWorld) -> Result<Box<dyn FrameSource + 'a>> {
+fn input_source<'a>(
+    src: &MapSource,
+    sw: Option<&'a SimWorld>,
+) -> Result<Box<dyn FrameSource + 'a>> {
     let dir = || {
         src.input
             .clone()
             .ok_or_else(|| PipelineError::Input("this input format needs --input DIR".into()))
     };
     Ok(match src.format {
-        InputFormat::Sim => Box::new(SimFrames {
-            world: &sw.world,
-            intrinsics: sw.intrinsics,
-            poses: &sw.poses,
-        }),
+        InputFormat::Sim => {
+            let sw = sw.ok_or_else(|| {
+                PipelineError::Input("the simulator's input needs its oracles ([sim])".into())
+            })?;
+            Box::new(SimFrames {
+                world: &sw.world,
+                intrinsics: sw.intrinsics,
+                poses: &sw.poses,
+            })
+        }
         InputFormat::Tum => Box::new(DatasetFrames {
             dataset: open_tum(&dir()?)?,
         }),
@@ -260,14 +301,135 @@ fn input_source<'a>(src: &MapSource, sw: &'a SimWorld) -> Result<Box<dyn FrameSo
                 "a real-time map cannot be resumed from its input; map into a new folder".into(),
             ));
         }
-        InputFormat::Images => {
-            return Err(PipelineError::Input(
-                "mapping an image folder needs an ONNX GFM model set, which `foundit map` does \
-                 not wire yet; map posed RGB-D (tum, replica) or the simulator"
-                    .into(),
-            ));
-        }
+        InputFormat::Images => Box::new(DatasetFrames {
+            dataset: open_images(&dir()?)?,
+        }),
     })
+}
+
+/// The model set named by `opts` (its `models.toml`, else the simulator's oracles).
+fn model_spec(opts: &MapOptions) -> Result<ModelSpec> {
+    match &opts.models {
+        Some(ModelsFile {
+            sim: Some(s),
+            onnx: None,
+        }) => Ok(ModelSpec::Sim(s.clone())),
+        Some(ModelsFile {
+            sim: None,
+            onnx: Some(o),
+        }) => Ok(ModelSpec::Onnx {
+            onnx: Box::new(o.clone()),
+        }),
+        Some(ModelsFile { sim: Some(_), .. }) => Err(PipelineError::Input(
+            "the models file names both [sim] and [onnx]; keep one".into(),
+        )),
+        Some(ModelsFile { .. }) => Err(PipelineError::Input(
+            "the models file names no model set ([sim] or [onnx])".into(),
+        )),
+        None if opts.format == InputFormat::Images => Err(PipelineError::Input(
+            "an image folder needs a GFM: pass --models models.toml with an [onnx] table".into(),
+        )),
+        None => Ok(ModelSpec::Sim(SimModelSpec {
+            seed: opts.seed,
+            labels: opts.labels.clone(),
+            posed: opts.format != InputFormat::Sim,
+        })),
+    }
+}
+
+/// The mapper of `opts.out`: reopened (its saved source must equal `source`) or created.
+fn open_or_create(
+    opts: &MapOptions,
+    source: &MapSource,
+    resumed: bool,
+    anchoring: crate::Anchoring,
+    dim: usize,
+    camera_height: Option<f64>,
+) -> Result<Mapper> {
+    if resumed {
+        let m = Mapper::open(&opts.out)?;
+        let saved: MapSource = serde_json::from_value(m.source().clone()).map_err(|e| {
+            PipelineError::Input(format!("{}: unknown map source ({e})", opts.out.display()))
+        })?;
+        if &saved != source {
+            return Err(PipelineError::Input(format!(
+                "{} was mapped from {}; rerun with the same input and models, or choose another \
+                 --out",
+                opts.out.display(),
+                serde_json::to_string(&saved).unwrap_or_default()
+            )));
+        }
+        return Ok(m);
+    }
+    let mut config = opts.config.clone().unwrap_or_default();
+    if let Some(h) = camera_height {
+        config.mapping.camera_height_m = h;
+    }
+    let mut m = Mapper::create(config, anchoring, &opts.out, dim)?;
+    m.set_source(serde_json::to_value(source).map_err(|e| PipelineError::Input(e.to_string()))?);
+    m.save()?;
+    Ok(m)
+}
+
+/// The frames of `foundit map --realtime`.
+fn live_source(live: &LiveInput) -> Result<Box<dyn FrameSource>> {
+    let (reader, base): (Box<dyn std::io::BufRead + Send>, PathBuf) = match &live.list {
+        None => (
+            Box::new(std::io::BufReader::new(std::io::stdin())),
+            std::env::current_dir().map_err(|source| PipelineError::Io {
+                path: ".".into(),
+                source,
+            })?,
+        ),
+        Some(p) => (
+            Box::new(std::io::BufReader::new(crate::source::TailReader::open(
+                p,
+                std::time::Duration::from_millis(20),
+                std::time::Duration::from_secs_f64(live.idle_s.max(0.0)),
+            )?)),
+            p.parent().map(Path::to_path_buf).unwrap_or_default(),
+        ),
+    };
+    Ok(Box::new(crate::source::LiveFrames::new(
+        reader,
+        base,
+        live.intrinsics,
+        live.depth_scale,
+    )))
+}
+
+/// Drives `frames` through `models` into `mapper` and reports the run as JSON.
+fn run_map(
+    opts: &MapOptions,
+    mapper: &mut Mapper,
+    frames: &mut dyn FrameSource,
+    models: &dyn crate::source::Models,
+    resumed: bool,
+    progress: impl FnMut(Progress),
+    mut stop: impl FnMut() -> bool,
+) -> Result<Value> {
+    let mut frames = Limited {
+        inner: frames,
+        limit: opts.frames,
+    };
+    let before = mapper.submap_count();
+    let max = opts.max_submaps;
+    let stats: DriveStats = drive(mapper, &mut frames, models, progress, |p| {
+        stop() || max.is_some_and(|m| p.submaps >= before + m)
+    })?;
+    Ok(json!({
+        "map": opts.out,
+        "resumed": resumed || stats.resumed,
+        "finished": mapper.is_finished(),
+        "frames_read": stats.frames,
+        "new_keyframes": stats.keyframes,
+        "new_submaps": stats.submaps,
+        "keyframes": mapper.keyframes().len(),
+        "submaps": mapper.submap_count(),
+        "places": mapper.places().len(),
+        "fps": stats.fps(),
+        "wall_s": stats.wall_s,
+    }))
 }
 
 /// `foundit map`: maps (or resumes mapping) into `opts.out`; `progress` per frame.
@@ -277,25 +439,29 @@ pub fn map(
     progress: impl FnMut(Progress),
     stop: impl FnMut() -> bool,
 ) -> Result<Value> {
-    let spec = match opts.models.as_ref().and_then(|m| m.sim.clone()) {
-        Some(s) => s,
-        None => {
-            if opts.models.as_ref().is_some_and(|m| m.onnx.is_some()) {
-                return Err(PipelineError::Input(
-                    "ONNX model sets are not wired into `foundit map` yet; use [sim]".into(),
-                ));
-            }
-            SimModelSpec {
-                seed: opts.seed,
-                labels: opts.labels.clone(),
-                posed: opts.format != InputFormat::Sim,
-            }
+    let spec = model_spec(opts)?;
+    if let ModelSpec::Sim(s) = &spec {
+        if opts.format == InputFormat::Images {
+            return Err(PipelineError::Input(
+                "the simulator's oracles cannot map an image folder: use an [onnx] model set"
+                    .into(),
+            ));
         }
-    };
-    if opts.format != InputFormat::Sim && opts.live.is_none() && !spec.posed {
-        return Err(PipelineError::Input(
-            "dataset input is posed RGB-D: set `posed = true` in [sim]".into(),
-        ));
+        if opts.format != InputFormat::Sim && opts.live.is_none() && !s.posed {
+            return Err(PipelineError::Input(
+                "dataset input is posed RGB-D: set `posed = true` in [sim]".into(),
+            ));
+        }
+    }
+    if let ModelSpec::Onnx { onnx } = &spec {
+        if opts.format == InputFormat::Sim && opts.live.is_none() {
+            return Err(PipelineError::Input(
+                "an [onnx] model set maps images: write the simulator's frames to a folder \
+                 (a TUM sequence) and map it with --format images or tum"
+                    .into(),
+            ));
+        }
+        onnx.check()?;
     }
     let input = match &opts.input {
         Some(p) if opts.format != InputFormat::Sim && opts.live.is_none() => Some(
@@ -316,114 +482,104 @@ pub fn map(
         frames: opts.frames,
         models: spec.clone(),
     };
-    let labels = labels_from.load(&spec.labels)?;
-    let sw = SimWorld::new(spec.seed)?;
     let resumed = opts.out.join("map.json").exists();
-    let mut mapper = if resumed {
-        let m = Mapper::open(&opts.out)?;
-        let saved: MapSource = serde_json::from_value(m.source().clone()).map_err(|e| {
-            PipelineError::Input(format!("{}: unknown map source ({e})", opts.out.display()))
-        })?;
-        if saved != source {
-            return Err(PipelineError::Input(format!(
-                "{} was mapped from {}; rerun with the same input and models, or choose another \
-                 --out",
-                opts.out.display(),
-                serde_json::to_string(&saved).unwrap_or_default()
-            )));
-        }
-        m
-    } else {
-        let mut config = opts.config.clone().unwrap_or_default();
-        config.mapping.camera_height_m = sw.camera_height;
-        let anchoring = if spec.posed {
-            crate::Anchoring::Posed
-        } else {
-            crate::Anchoring::Projective
-        };
-        let mut m = Mapper::create(config, anchoring, &opts.out, labels.dim())?;
-        m.set_source(
-            serde_json::to_value(&source).map_err(|e| PipelineError::Input(e.to_string()))?,
-        );
-        m.save()?;
-        m
-    };
-    let encoder = EncoderOracle::new(&labels, crate::demo::demo_encoder_params(spec.seed));
-    let gfm = GfmOracle::new(GfmParams {
-        seed: spec.seed,
-        ..GfmParams::default()
-    })?;
-    let poses_path = opts.out.join(SIM_POSES_FILE);
-    let pose_book = if poses_path.exists() {
-        PoseBook::load(&poses_path)?
-    } else {
-        PoseBook::default()
-    };
-    let models = SimModels {
-        world: &sw.world,
-        intrinsics: sw.intrinsics,
-        gfm: (!spec.posed).then_some(&gfm),
-        encoder: &encoder,
-        pose_book: pose_book.clone(),
-        pose_book_file: Some(poses_path.clone()),
-    };
-    let mut inner: Box<dyn FrameSource + '_> = match &opts.live {
-        None => input_source(&source, &sw)?,
-        Some(live) => {
-            if resumed {
-                return Err(PipelineError::Input(format!(
-                    "{} already holds a map; a real-time run maps into a new folder",
-                    opts.out.display()
-                )));
-            }
-            let (reader, base): (Box<dyn std::io::BufRead + Send>, PathBuf) = match &live.list {
-                None => (
-                    Box::new(std::io::BufReader::new(std::io::stdin())),
-                    std::env::current_dir().map_err(|source| PipelineError::Io {
-                        path: ".".into(),
-                        source,
-                    })?,
-                ),
-                Some(p) => (
-                    Box::new(std::io::BufReader::new(crate::source::TailReader::open(
-                        p,
-                        std::time::Duration::from_millis(20),
-                        std::time::Duration::from_secs_f64(live.idle_s.max(0.0)),
-                    )?)),
-                    p.parent().map(Path::to_path_buf).unwrap_or_default(),
-                ),
+    if resumed && opts.live.is_some() {
+        return Err(PipelineError::Input(format!(
+            "{} already holds a map; a real-time run maps into a new folder",
+            opts.out.display()
+        )));
+    }
+    match &spec {
+        ModelSpec::Onnx { onnx } => {
+            let models = crate::onnx::OnnxMapping::load(onnx)?;
+            let mut frames = match &opts.live {
+                Some(live) => live_source(live)?,
+                None => input_source(&source, None)?,
             };
-            Box::new(crate::source::LiveFrames::new(
-                reader,
-                base,
-                live.intrinsics,
-                live.depth_scale,
-            ))
+            // Models and images must fit before the map folder is made.
+            if !resumed && let Some(f) = frames.frame(0)? {
+                models.check_image_size(f.rgb.width as usize, f.rgb.height as usize)?;
+            }
+            let mut mapper = open_or_create(
+                opts,
+                &source,
+                resumed,
+                crate::Anchoring::Projective,
+                crate::source::Models::dim(&models),
+                None,
+            )?;
+            run_map(
+                opts,
+                &mut mapper,
+                frames.as_mut(),
+                &models,
+                resumed,
+                progress,
+                stop,
+            )
         }
-    };
-    let mut frames = Limited {
-        inner: inner.as_mut(),
-        limit: source.frames,
-    };
-    let before = mapper.submap_count();
-    let max = opts.max_submaps;
-    let mut stop = stop;
-    let stats: DriveStats = drive(&mut mapper, &mut frames, &models, progress, |p| {
-        stop() || max.is_some_and(|m| p.submaps >= before + m)
-    })?;
-    Ok(json!({
-        "map": opts.out,
-        "resumed": resumed || stats.resumed,
-        "finished": mapper.is_finished(),
-        "frames_read": stats.frames,
-        "new_keyframes": stats.keyframes,
-        "new_submaps": stats.submaps,
-        "keyframes": mapper.keyframes().len(),
-        "submaps": mapper.submap_count(),
-        "places": mapper.places().len(),
-        "fps": stats.fps(),
-        "wall_s": stats.wall_s,
-    }))
+        ModelSpec::Sim(spec) => {
+            let labels = labels_from.load(&spec.labels)?;
+            let sw = SimWorld::new(spec.seed)?;
+            let anchoring = if spec.posed {
+                crate::Anchoring::Posed
+            } else {
+                crate::Anchoring::Projective
+            };
+            let mut mapper = open_or_create(
+                opts,
+                &source,
+                resumed,
+                anchoring,
+                labels.dim(),
+                Some(sw.camera_height),
+            )?;
+            let encoder = EncoderOracle::new(&labels, crate::demo::demo_encoder_params(spec.seed));
+            let gfm = GfmOracle::new(GfmParams {
+                seed: spec.seed,
+                ..GfmParams::default()
+            })?;
+            let poses_path = opts.out.join(SIM_POSES_FILE);
+            let pose_book = if poses_path.exists() {
+                PoseBook::load(&poses_path)?
+            } else {
+                PoseBook::default()
+            };
+            let models = SimModels {
+                world: &sw.world,
+                intrinsics: sw.intrinsics,
+                gfm: (!spec.posed).then_some(&gfm),
+                encoder: &encoder,
+                pose_book: pose_book.clone(),
+                pose_book_file: Some(poses_path.clone()),
+            };
+            let mut frames: Box<dyn FrameSource + '_> = match &opts.live {
+                Some(live) => live_source(live)?,
+                None => input_source(&source, Some(&sw))?,
+            };
+            run_map(
+                opts,
+                &mut mapper,
+                frames.as_mut(),
+                &models,
+                resumed,
+                progress,
+                stop,
+            )
+        }
+    }
+}
+
+/// The query-time models of a map.
+enum QueryModels {
+    /// The simulator's oracles.
+    Sim {
+        sim: Box<SimWorld>,
+        labels: Labels,
+        poses: PoseBook,
+    },
+    /// ONNX text encoder and segmenter.
+    Onnx(Box<crate::onnx::OnnxQuerying>),
 }
 
 /// A map reopened with the models it was made with.
@@ -432,15 +588,10 @@ pub struct OpenMap {
     pub mapper: Mapper,
     /// How it was made.
     pub source: MapSource,
-    /// Its simulated world.
-    pub sim: SimWorld,
-    /// The label embedder of its oracles.
-    pub labels: Labels,
-    /// Poses of its keyframe images (for the segmenter oracle).
-    pub poses: PoseBook,
+    models: QueryModels,
 }
 
-/// Reopens `dir` (see [`Mapper::open`]) and rebuilds its models.
+/// Reopens `dir` (see [`Mapper::open`]) and rebuilds its query models.
 pub fn open_map(dir: &Path, labels_from: &LabelSource) -> Result<OpenMap> {
     let mapper = Mapper::open_or_read_only(dir)?;
     let source: MapSource = serde_json::from_value(mapper.source().clone()).map_err(|e| {
@@ -449,46 +600,72 @@ pub fn open_map(dir: &Path, labels_from: &LabelSource) -> Result<OpenMap> {
             dir.display()
         ))
     })?;
-    let labels = labels_from.load(&source.models.labels)?;
-    let sim = SimWorld::new(source.models.seed)?;
-    let pp = dir.join(SIM_POSES_FILE);
-    let poses = if pp.exists() {
-        PoseBook::load(&pp)?
-    } else {
-        PoseBook::default()
+    let models = match &source.models {
+        ModelSpec::Sim(spec) => {
+            let labels = labels_from.load(&spec.labels)?;
+            let sim = SimWorld::new(spec.seed)?;
+            let pp = dir.join(SIM_POSES_FILE);
+            let poses = if pp.exists() {
+                PoseBook::load(&pp)?
+            } else {
+                PoseBook::default()
+            };
+            QueryModels::Sim {
+                sim: Box::new(sim),
+                labels,
+                poses,
+            }
+        }
+        ModelSpec::Onnx { onnx } => QueryModels::Onnx(Box::new(crate::onnx::OnnxQuerying::load(
+            onnx,
+            mapper.dim(),
+        )?)),
     };
     Ok(OpenMap {
         mapper,
         source,
-        sim,
-        labels,
-        poses,
+        models,
     })
 }
 
 impl OpenMap {
-    /// Calls `f` with the map, its text encoder and its segmenter.
+    /// The simulated world behind the map's models (`None` for ONNX model sets).
+    pub fn sim(&self) -> Option<&SimWorld> {
+        match &self.models {
+            QueryModels::Sim { sim, .. } => Some(sim),
+            QueryModels::Onnx(_) => None,
+        }
+    }
+
+    /// Calls `f` with the map, its text encoder, its segmenter and (for the simulator's oracles)
+    /// the simulated world.
     pub fn with_models<R>(
         &mut self,
         f: impl FnOnce(
             &mut Mapper,
-            &SimTextEncoder<'_, &Labels>,
-            &SimSegmenter<'_, &Labels>,
-            &World,
+            &dyn memory::TextEncoder,
+            &dyn memory::Segmenter,
+            Option<&World>,
         ) -> Result<R>,
     ) -> Result<R> {
-        let encoder = EncoderOracle::new(
-            &self.labels,
-            crate::demo::demo_encoder_params(self.source.models.seed),
-        );
-        let text = SimTextEncoder(&encoder);
-        let segmenter = SimSegmenter {
-            world: &self.sim.world,
-            intrinsics: self.sim.intrinsics,
-            oracle: SegmenterOracle::new(&self.labels, SegmenterParams::default()),
-            poses: self.poses.clone(),
-        };
-        f(&mut self.mapper, &text, &segmenter, &self.sim.world)
+        match &self.models {
+            QueryModels::Sim { sim, labels, poses } => {
+                let seed = match &self.source.models {
+                    ModelSpec::Sim(s) => s.seed,
+                    ModelSpec::Onnx { .. } => 0,
+                };
+                let encoder = EncoderOracle::new(labels, crate::demo::demo_encoder_params(seed));
+                let text = SimTextEncoder(&encoder);
+                let segmenter = SimSegmenter {
+                    world: &sim.world,
+                    intrinsics: sim.intrinsics,
+                    oracle: SegmenterOracle::new(labels, SegmenterParams::default()),
+                    poses: poses.clone(),
+                };
+                f(&mut self.mapper, &text, &segmenter, Some(&sim.world))
+            }
+            QueryModels::Onnx(m) => f(&mut self.mapper, &m.text, &m.segmenter, None),
+        }
     }
 }
 
@@ -538,7 +715,7 @@ pub fn query(
 ) -> Result<Value> {
     let mut m = open_map(dir, labels_from)?;
     m.with_models(|mapper, enc, seg, _| {
-        let o = mapper.query_objects(text, enc, seg)?;
+        let o = mapper.query_objects(text, &enc, &seg)?;
         mapper.save_cache()?;
         if let Some(path) = export_tasks {
             let preds: Tasks<ScoredBox> = vec![(
@@ -608,7 +785,7 @@ pub fn path(dir: &Path, from: &str, to: &str, labels_from: &LabelSource) -> Resu
         let (b, target) = match parse_point(to) {
             Some(p) => (p, json!({"point": [p.x, p.y, p.z]})),
             None => {
-                let o = mapper.query_objects(to, enc, seg)?;
+                let o = mapper.query_objects(to, &enc, &seg)?;
                 mapper.save_cache()?;
                 let best = o
                     .result
@@ -724,36 +901,45 @@ pub fn eval_sg3d(
     labels_from: &LabelSource,
 ) -> Result<Value> {
     let mut m = open_map(dir, labels_from)?;
+    let Some(sim) = m.sim() else {
+        return Err(PipelineError::Input(
+            "eval sg3d scores against the simulated world: the map must come from [sim] models"
+                .into(),
+        ));
+    };
     let tasks = match tasks_file {
         Some(p) => agent::sg3d::read_sg3d(p).map_err(|e| PipelineError::Input(e.to_string()))?,
-        None => crate::sim_tasks::sim_tasks(&m.sim.world, "apartment"),
+        None => crate::sim_tasks::sim_tasks(&sim.world, "apartment"),
     };
     let (align, _) = crate::demo::trajectory_alignment(&m.mapper)?;
-    let report = m.with_models(|mapper, enc, seg, world| match choice {
-        AgentChoice::Baseline => crate::demo::ground_tasks(
-            mapper,
-            enc,
-            seg,
-            world,
-            &align,
-            &tasks,
-            &mut |t, scene| agent::BaselineAgent.run(t, scene),
-            out,
-        ),
-        AgentChoice::Llm(cfg) => {
-            let client = agent::llm::OpenAiClient::new(cfg.clone())
-                .map_err(|e| PipelineError::Input(e.to_string()))?;
-            let mut a = agent::LlmAgent::new(client, agent::Limits::default());
-            crate::demo::ground_tasks(
+    let report = m.with_models(|mapper, enc, seg, world| {
+        let world = world.ok_or_else(|| PipelineError::Input("no simulated world".into()))?;
+        match choice {
+            AgentChoice::Baseline => crate::demo::ground_tasks(
                 mapper,
                 enc,
                 seg,
                 world,
                 &align,
                 &tasks,
-                &mut |t, scene| a.run(t, scene),
+                &mut |t, scene| agent::BaselineAgent.run(t, scene),
                 out,
-            )
+            ),
+            AgentChoice::Llm(cfg) => {
+                let client = agent::llm::OpenAiClient::new(cfg.clone())
+                    .map_err(|e| PipelineError::Input(e.to_string()))?;
+                let mut a = agent::LlmAgent::new(client, agent::Limits::default());
+                crate::demo::ground_tasks(
+                    mapper,
+                    enc,
+                    seg,
+                    world,
+                    &align,
+                    &tasks,
+                    &mut |t, scene| a.run(t, scene),
+                    out,
+                )
+            }
         }
     })?;
     m.mapper.save_cache()?;
@@ -810,7 +996,7 @@ pub fn export(dir: &Path, req: &ExportRequest, labels_from: &LabelSource) -> Res
             let b = match parse_point(to) {
                 Some(p) => p,
                 None => {
-                    let o = mapper.query_objects(to, enc, seg)?;
+                    let o = mapper.query_objects(to, &enc, &seg)?;
                     let Some(i) = o.result.instances().first() else {
                         return Err(PipelineError::Input(format!(
                             "path goal '{to}': not present in the map"

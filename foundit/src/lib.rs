@@ -16,6 +16,7 @@ pub mod export;
 pub mod geometry;
 pub mod io;
 pub mod labels;
+pub mod onnx;
 pub mod pipeline;
 pub mod scene;
 pub mod sim_source;

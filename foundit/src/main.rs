@@ -49,13 +49,15 @@ enum Command {
     },
     /// Map an input into a map folder; rerunning on the same folder continues where it stopped.
     Map {
-        /// Input folder (TUM, Replica); not needed for `sim`.
+        /// Input folder (TUM, Replica, images); not needed for `sim`.
         #[arg(long)]
         input: Option<PathBuf>,
         /// Input format: sim | tum | replica | images.
         #[arg(long, default_value = "sim")]
         format: String,
-        /// Models (TOML; a `[sim]` table names the simulator's oracles: seed, labels, posed).
+        /// Models (TOML): `[sim]` names the simulator's oracles (seed, labels, posed); `[onnx]` an
+        /// ONNX model set (gfm, ground_head, ground_layer, image_encoder, text_encoder, vocabulary,
+        /// segmenter; see the README).
         #[arg(long)]
         models: Option<PathBuf>,
         /// The map folder.
@@ -283,14 +285,7 @@ fn main() -> anyhow::Result<()> {
             };
             let format: InputFormat = format.parse().map_err(anyhow::Error::msg)?;
             let models = match models {
-                Some(p) => {
-                    let text = std::fs::read_to_string(&p)
-                        .with_context(|| format!("reading {}", p.display()))?;
-                    Some(
-                        toml::from_str::<ModelsFile>(&text)
-                            .with_context(|| format!("parsing {}", p.display()))?,
-                    )
-                }
+                Some(p) => Some(ModelsFile::load(&p)?),
                 None => None,
             };
             let config = match config {

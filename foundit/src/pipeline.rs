@@ -62,6 +62,9 @@ pub enum PipelineError {
     /// The GFM runtime failed.
     #[error(transparent)]
     Gfm(#[from] gfm::GfmError),
+    /// The ground head failed.
+    #[error(transparent)]
+    GroundHead(#[from] ground_head::GroundHeadError),
     /// A dataset could not be read.
     #[error(transparent)]
     Dataset(#[from] crate::dataset::DatasetError),
