@@ -1,7 +1,11 @@
 //! Closed-set room partition for a fixed vocabulary (paper Sec. IV-C, the HOV-SG adaptation).
 //!
 //! 1. Per category `c` with unit embedding `q_c`: scores `s_ic = kappa_i <mu_i, q_c>`, propagated
-//!    exactly as in a region query ([`crate::propagate()`]), giving `x_ic`.
+//!    exactly as in a region query ([`crate::propagate()`]), giving `x_ic`; under the default
+//!    [`Scoring::ConfidenceWeighted`] divided by the propagated confidence `(P kappa)_i` (a
+//!    kappa-weighted mean cosine, see [`Scoring`]; on the sim apartment with MiniLM labels the
+//!    filled-floor precision/recall of seeds 0, 1, 2 go from 0.82/0.74, 0.89/0.78, 0.86/0.68
+//!    with the literal `x = P s` to 0.80/0.80, 0.90/0.78, 0.85/0.77).
 //! 2. Per-category normalization (z-score over the observed places, `kappa_i > 0`):
 //!    `z_ic = (x_ic - mean_c) / std_c` (`z = 0` where `std_c = 0`), so that a category that
 //!    attracts every embedding does not suppress the others.
@@ -18,6 +22,14 @@
 //! 6. Rooms = connected components of places with the same final label, so fragments of one room
 //!    that Louvain split (it splits large uniform patches) and that got the same category are
 //!    combined back (the paper: "combines a fragmented room with the same category back into one").
+//! 7. Rooms with fewer than [`PartitionParams::min_room_size`] places are merged into the adjacent
+//!    room they share the most edges with (pockets of a neighbour's label at room borders, which
+//!    the camera-room labelling of views produces; a graph component with no neighbour stays).
+//!
+//! For the HOV-SG metrics, whose ground-truth rooms are dense wall-bounded floor masks, cover the
+//! mask with [`crate::metrics::fill_floor`] (the paper's adaptation (b)): the places graph alone
+//! covers only traversable floor, which caps recall at about 0.70 on the sim apartment even for a
+//! partition that gives every place its true room (0.95 with the fill).
 
 use std::collections::VecDeque;
 
@@ -29,7 +41,7 @@ use crate::csr::{Adjacency, WeightedAdjacency};
 use crate::error::RegionsError;
 use crate::louvain::louvain_adj;
 use crate::propagate::{PropagationParams, check_kappas, dot, normalized_query, propagate_adj};
-use crate::query::PlaceStat;
+use crate::query::{PlaceStat, Scoring};
 
 /// Settings of the closed-set partition.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -41,7 +53,18 @@ pub struct PartitionParams {
     pub resolution: f64,
     /// Louvain seed.
     pub seed: u64,
+    /// What each category's normalization starts from (default
+    /// [`Scoring::ConfidenceWeighted`], as in region queries; see [`Scoring`]).
+    pub scoring: Scoring,
+    /// Rooms (step 6) with fewer places than this are merged into the adjacent room they share
+    /// the most graph edges with (step 7; default [`DEFAULT_MIN_ROOM_SIZE`], 0 or 1 = off).
+    pub min_room_size: usize,
 }
+
+/// Default [`PartitionParams::min_room_size`]: 16 places of 0.5 m tiles, 4 m^2, about the
+/// smallest room a floor plan has (a toilet, a closet); smaller same-label pockets are the views
+/// into a neighbouring room that the camera-room labelling of keyframes leaves at room borders.
+pub const DEFAULT_MIN_ROOM_SIZE: usize = 16;
 
 impl Default for PartitionParams {
     fn default() -> Self {
@@ -49,6 +72,8 @@ impl Default for PartitionParams {
             propagation: PropagationParams::default(),
             resolution: 1.0,
             seed: 0,
+            scoring: Scoring::default(),
+            min_room_size: DEFAULT_MIN_ROOM_SIZE,
         }
     }
 }
@@ -129,12 +154,23 @@ where
     let any_observed = observed.iter().any(|&o| o);
     // Steps 1-2.
     let mut z = vec![0.0; n * k];
+    let pk = match params.scoring {
+        Scoring::Kappa => None,
+        Scoring::ConfidenceWeighted => {
+            Some(propagate_adj(&adj, &kappas, &kappas, &params.propagation)?.values)
+        }
+    };
     for (c, q) in queries.iter().enumerate() {
         let mut s = vec![0.0; n];
         for &i in &present {
             s[i] = kappas[i] * f64::from(dot(&place_stats[i].mean, q));
         }
-        let x = propagate_adj(&adj, &s, &kappas, &params.propagation)?.values;
+        let mut x = propagate_adj(&adj, &s, &kappas, &params.propagation)?.values;
+        if let Some(pk) = &pk {
+            for &i in &present {
+                x[i] = if pk[i] > 0.0 { x[i] / pk[i] } else { 0.0 };
+            }
+        }
         let basis: Vec<usize> = present
             .iter()
             .copied()
@@ -266,6 +302,9 @@ where
             places,
         });
     }
+    // Step 7.
+    let mut labels = labels;
+    let rooms = absorb_small_rooms(&adj, rooms, &mut labels, params.min_room_size);
     Ok(Partition {
         rooms,
         labels,
@@ -274,4 +313,65 @@ where
         initial_labels: initial,
         normalized: z,
     })
+}
+
+/// Step 7: merge each room smaller than `min_size` into the adjacent room it shares the most edges
+/// with (ties: the larger room, then the lower index), smallest rooms first, until none is left or
+/// a small room has no neighbour (an isolated graph component stays as it is). The merged places
+/// take the receiving room's category. Rooms keep the order of their smallest place index.
+fn absorb_small_rooms(
+    adj: &Adjacency,
+    mut rooms: Vec<Room>,
+    labels: &mut [usize],
+    min_size: usize,
+) -> Vec<Room> {
+    const NONE: usize = usize::MAX;
+    let n = adj.bound();
+    let mut room_of = vec![NONE; n];
+    for (r, room) in rooms.iter().enumerate() {
+        for &i in &room.places {
+            room_of[i] = r;
+        }
+    }
+    let mut alive: Vec<bool> = rooms.iter().map(|r| !r.places.is_empty()).collect();
+    let mut stuck = vec![false; rooms.len()];
+    loop {
+        let small = (0..rooms.len())
+            .filter(|&r| alive[r] && !stuck[r] && rooms[r].places.len() < min_size)
+            .min_by_key(|&r| (rooms[r].places.len(), r));
+        let Some(r) = small else { break };
+        let mut shared: std::collections::BTreeMap<usize, usize> = Default::default();
+        for &i in &rooms[r].places {
+            for &j in adj.neighbors(i) {
+                let o = room_of[j];
+                if o != NONE && o != r {
+                    *shared.entry(o).or_default() += 1;
+                }
+            }
+        }
+        let Some(target) = shared
+            .iter()
+            .max_by(|a, b| {
+                a.1.cmp(b.1)
+                    .then(rooms[*a.0].places.len().cmp(&rooms[*b.0].places.len()))
+                    .then(b.0.cmp(a.0))
+            })
+            .map(|(&o, _)| o)
+        else {
+            stuck[r] = true;
+            continue;
+        };
+        let moved = std::mem::take(&mut rooms[r].places);
+        let cat = rooms[target].category;
+        for &i in &moved {
+            room_of[i] = target;
+            labels[i] = cat;
+        }
+        rooms[target].places.extend(moved);
+        rooms[target].places.sort_unstable();
+        alive[r] = false;
+    }
+    let mut out: Vec<Room> = rooms.into_iter().filter(|r| !r.places.is_empty()).collect();
+    out.sort_by_key(|r| r.places[0]);
+    out
 }

@@ -182,6 +182,74 @@ pub fn tiles_to_points(centres: &[[f64; 3]], side: f64) -> Vec<[f64; 3]> {
     out
 }
 
+/// A place centre `(x, y)` of predicted room `r`.
+type RoomCentre = (usize, [f64; 2]);
+
+/// Dense coverage of a floor mask by predicted rooms (the paper's adaptation (b) of Sec. IV-C:
+/// the benchmark's ground-truth mask is dense and wall-bounded, the places graph covers only the
+/// traversable floor, so cells under furniture are never predicted and recall is capped; on the
+/// sim apartment a partition that labels every place with its true room reaches recall 0.69-0.70
+/// on the tile points alone).
+///
+/// Each point of `floor` (the 2-D floor mask to cover, e.g. the union of the benchmark's room
+/// points) joins the predicted room of its nearest place centre (in `x, y`), if that centre lies
+/// within `max_dist`; `rooms[r]` holds the place centres of predicted room `r`. Returns, per
+/// predicted room, its floor points (ties: the lower room index). `O(|floor| * cells)` with a hash
+/// grid of `max_dist` cells.
+pub fn fill_floor(
+    rooms: &[Vec<[f64; 3]>],
+    floor: &[[f64; 3]],
+    max_dist: f64,
+) -> Result<Vec<Vec<[f64; 3]>>, RegionsError> {
+    if !(max_dist.is_finite() && max_dist > 0.0) {
+        return Err(RegionsError::InvalidParameter {
+            name: "max_dist",
+            value: max_dist,
+            why: "must be finite and > 0",
+        });
+    }
+    let mut grid: HashMap<(i64, i64), Vec<RoomCentre>> = HashMap::new();
+    let cell = |x: f64, y: f64| ((x / max_dist).floor() as i64, (y / max_dist).floor() as i64);
+    for (r, room) in rooms.iter().enumerate() {
+        check_finite(
+            "room place centre",
+            &room.iter().flatten().copied().collect::<Vec<_>>(),
+        )?;
+        for c in room {
+            grid.entry(cell(c[0], c[1]))
+                .or_default()
+                .push((r, [c[0], c[1]]));
+        }
+    }
+    check_finite(
+        "floor point",
+        &floor.iter().flatten().copied().collect::<Vec<_>>(),
+    )?;
+    let mut out = vec![Vec::new(); rooms.len()];
+    let r2 = max_dist * max_dist;
+    for p in floor {
+        let (cx, cy) = cell(p[0], p[1]);
+        let mut best: Option<(f64, usize)> = None;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for (r, c) in grid
+                    .get(&(cx + dx, cy + dy))
+                    .map_or(&[][..], |v| v.as_slice())
+                {
+                    let d2 = (c[0] - p[0]).powi(2) + (c[1] - p[1]).powi(2);
+                    if d2 <= r2 && best.is_none_or(|(bd, br)| d2 < bd || (d2 == bd && *r < br)) {
+                        best = Some((d2, *r));
+                    }
+                }
+            }
+        }
+        if let Some((_, r)) = best {
+            out[r].push(*p);
+        }
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -57,6 +57,36 @@ impl PlaceStat {
     }
 }
 
+/// Default [`Params::max_region_fraction`]: an upper mixture component holding more than half of
+/// the places is split again.
+pub const DEFAULT_MAX_REGION_FRACTION: f64 = 0.5;
+/// Most nested splits [`query`] runs (the first split included).
+pub const MAX_SPLIT_DEPTH: usize = 4;
+
+/// What the split of a query operates on.
+///
+/// The paper scores `s_i = kappa_i <mu_i, q>` and splits its propagation `x = P s`. A regularized
+/// vMF fitted to `n` agreeing views has `kappa ~ d (n + 1) / 2` (crate `vmf`), so `kappa` mostly
+/// counts views: on the sim apartment with MiniLM embeddings it spans 530..2950 within one room
+/// while `<mu_i, q>` spans 0.6..0.9 across rooms, and the product ranks a often-seen place with a
+/// poor match above a rarely seen place with a good one (e.g. kitchen places above bathroom
+/// places for "bathroom"). [`Scoring::ConfidenceWeighted`] divides by the propagated confidence:
+/// `v_i = (P s)_i / (P kappa)_i`, with the same propagation operator `P` (same `alpha_i`). Since
+/// `P` is linear with non-negative weights, `v_i` is a weighted mean of the cosines
+/// `<mu_j, q>` with weights `kappa_j` times the propagation kernel from `j` to `i`: confident places
+/// still dominate their neighbourhood and under-observed or boundary places still contribute
+/// proportionally less (the paper's intent), but the absolute view count no longer shifts the value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum Scoring {
+    /// `v = P s / P kappa` (default; see the type docs).
+    #[default]
+    ConfidenceWeighted,
+    /// `v = P s`, the paper's literal quantity.
+    Kappa,
+}
+
 /// Query settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -68,6 +98,17 @@ pub struct Params {
     pub gmm: GmmParams,
     /// Keep connected components with at least this many places (default [`DEFAULT_MIN_SIZE`]).
     pub min_size: usize,
+    /// What is split (default [`Scoring::ConfidenceWeighted`]).
+    pub scoring: Scoring,
+    /// Nested split: while the upper component holds more than this fraction of the informed
+    /// places, fit the two-component mixture again on the upper component's values only (at most
+    /// [`MAX_SPLIT_DEPTH`] fits). A 1-D two-component mixture picks the strongest bimodality of
+    /// the scores, which for a room query is often indoor vs outdoor (outdoor views match no room
+    /// name: on the sim apartment "patio" places score 0.35..0.6 for every indoor room against
+    /// 0.6..0.9 indoors), so the first split returns every indoor room; the nested split then
+    /// separates the queried room inside the upper mode. `1.0` = the paper's single split.
+    /// Default [`DEFAULT_MAX_REGION_FRACTION`].
+    pub max_region_fraction: f64,
 }
 
 impl Default for Params {
@@ -76,6 +117,8 @@ impl Default for Params {
             propagation: PropagationParams::default(),
             gmm: GmmParams::default(),
             min_size: DEFAULT_MIN_SIZE,
+            scoring: Scoring::default(),
+            max_region_fraction: DEFAULT_MAX_REGION_FRACTION,
         }
     }
 }
@@ -86,7 +129,8 @@ impl Default for Params {
 pub struct Region<N> {
     /// The places, in increasing index order.
     pub places: Vec<N>,
-    /// Mean propagated score of the places.
+    /// Mean of the split values of its places ([`QueryOutcome::values`]: the confidence-weighted
+    /// cosine by default, the propagated score under [`Scoring::Kappa`]).
     pub score: f64,
     /// Mean position of the places.
     pub centroid: [f64; 3],
@@ -99,10 +143,16 @@ pub struct QueryOutcome<N> {
     pub regions: Vec<Region<N>>,
     /// Raw scores `s_i` (indexed by `to_index`; holes hold 0).
     pub scores: Vec<f64>,
-    /// Propagated scores.
+    /// Propagated scores `P s`.
     pub propagated: Propagated,
-    /// The split of the propagated scores.
+    /// The values that were split (indexed by `to_index`): `P s` under [`Scoring::Kappa`],
+    /// `P s / P kappa` under [`Scoring::ConfidenceWeighted`] (0 where `P kappa = 0`: a component
+    /// without any observed place, which is never in region).
+    pub values: Vec<f64>,
+    /// The last (innermost) split of the values; in region = `values >= split.threshold`.
     pub split: Split,
+    /// Mixture fits run (1 = the paper's single split; more when the nested split applied).
+    pub split_depth: usize,
 }
 
 /// Run a region query: the regions (zero, one or several), best mean score first.
@@ -180,11 +230,47 @@ where
     }
     check_kappas(&kappas)?;
     check_finite("scores", &scores)?;
+    if !(params.max_region_fraction > 0.0 && params.max_region_fraction <= 1.0) {
+        return Err(RegionsError::InvalidParameter {
+            name: "max_region_fraction",
+            value: params.max_region_fraction,
+            why: "must be in (0, 1]",
+        });
+    }
     let propagated = propagate_adj(&adj, &scores, &kappas, &params.propagation)?;
-    let values: Vec<f64> = present.iter().map(|&i| propagated.values[i]).collect();
-    let split = gmm_split_with(&values, &params.gmm)?;
+    let (values, informed) = match params.scoring {
+        Scoring::Kappa => (propagated.values.clone(), adj.present.clone()),
+        Scoring::ConfidenceWeighted => {
+            let pk = propagate_adj(&adj, &kappas, &kappas, &params.propagation)?.values;
+            let informed: Vec<bool> = (0..n).map(|i| adj.present[i] && pk[i] > 0.0).collect();
+            let v = (0..n)
+                .map(|i| {
+                    if informed[i] {
+                        propagated.values[i] / pk[i]
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            (v, informed)
+        }
+    };
+    check_finite("split values", &values)?;
+    let mut data: Vec<f64> = (0..n).filter(|&i| informed[i]).map(|i| values[i]).collect();
+    if data.is_empty() {
+        // No observed place anywhere: nothing can be in region.
+        return Ok(QueryOutcome {
+            regions: Vec::new(),
+            split: gmm_split_with(&[0.0], &params.gmm)?,
+            scores,
+            propagated,
+            values,
+            split_depth: 0,
+        });
+    }
+    let (split, split_depth) = nested_split(&mut data, params)?;
     let in_region: Vec<bool> = (0..n)
-        .map(|i| adj.present[i] && split.in_region(propagated.values[i]))
+        .map(|i| informed[i] && split.in_region(values[i]))
         .collect();
     let mut regions = Vec::new();
     for comp in components(&adj, &in_region) {
@@ -192,7 +278,7 @@ where
             continue;
         }
         let k = comp.len() as f64;
-        let score = comp.iter().map(|&i| propagated.values[i]).sum::<f64>() / k;
+        let score = comp.iter().map(|&i| values[i]).sum::<f64>() / k;
         let mut centroid = [0.0; 3];
         for &i in &comp {
             for (c, p) in centroid.iter_mut().zip(place_stats[i].position) {
@@ -212,8 +298,34 @@ where
         regions,
         scores,
         propagated,
+        values,
         split,
+        split_depth,
     })
+}
+
+/// The nested split of [`Params::max_region_fraction`]: returns the innermost split and the number
+/// of fits. `data` is consumed (reduced to the upper values of each level).
+fn nested_split(data: &mut Vec<f64>, params: &Params) -> Result<(Split, usize), RegionsError> {
+    let total = data.len() as f64;
+    let mut split = gmm_split_with(data, &params.gmm)?;
+    let mut depth = 1;
+    while depth < MAX_SPLIT_DEPTH {
+        data.retain(|&x| split.in_region(x));
+        // Stop when the upper component is small enough, or too small to split meaningfully.
+        if (data.len() as f64) <= params.max_region_fraction * total
+            || data.len() < 2 * params.min_size.max(2)
+        {
+            break;
+        }
+        let inner = gmm_split_with(data, &params.gmm)?;
+        if inner.kind != crate::gmm::SplitKind::TwoComponents {
+            break;
+        }
+        split = inner;
+        depth += 1;
+    }
+    Ok((split, depth))
 }
 
 /// Connected components of the nodes with `keep[i]`, each sorted, ordered by smallest index.

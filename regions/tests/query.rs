@@ -85,7 +85,7 @@ fn region_centroid_and_score() {
     let mean: f64 = kitchen
         .places
         .iter()
-        .map(|p| out.propagated.values[p.index()])
+        .map(|p| out.values[p.index()])
         .sum::<f64>()
         / kitchen.places.len() as f64;
     assert!((kitchen.score - mean).abs() < 1e-12);
@@ -183,7 +183,7 @@ proptest! {
             for v in &r.places {
                 prop_assert!(!seen[v.index()]);
                 seen[v.index()] = true;
-                prop_assert!(out.split.in_region(out.propagated.values[v.index()]));
+                prop_assert!(out.split.in_region(out.values[v.index()]));
             }
             // connected: BFS within the region reaches all its places
             let set: std::collections::HashSet<_> = r.places.iter().copied().collect();
@@ -195,7 +195,7 @@ proptest! {
             prop_assert_eq!(reach.len(), r.places.len());
         }
         for i in 0..n {
-            prop_assert_eq!(seen[i], out.split.in_region(out.propagated.values[i]));
+            prop_assert_eq!(seen[i], out.split.in_region(out.values[i]));
         }
     }
 }
