@@ -81,6 +81,7 @@ impl PlacesLayer {
             order,
             graph: saved.graph,
             hash: SpatialHash::default(),
+            kept: SpatialHash::default(),
         };
         layer.rebuild_hash();
         Ok(layer)

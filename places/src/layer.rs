@@ -72,8 +72,11 @@ impl std::hash::Hasher for CellHasher {
         self.0
     }
     fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.write_u64(u64::from(b));
+        // integer slices (the `[i64; 3]` keys) arrive here as bytes: mix them 8 at a time
+        for chunk in bytes.chunks(8) {
+            let mut b = [0u8; 8];
+            b[..chunk.len()].copy_from_slice(chunk);
+            self.write_u64(u64::from_le_bytes(b));
         }
     }
     fn write_u64(&mut self, i: u64) {
@@ -113,6 +116,26 @@ impl SpatialHash {
     fn insert(&mut self, p: &Point3<f64>, r: TileRef) {
         let k = self.key(p);
         self.map.entry(k).or_default().push(r);
+    }
+    /// Inserts keeping each cell's references in ascending order, so a query visits them in an
+    /// order that does not depend on the history of insertions and removals.
+    fn insert_sorted(&mut self, p: &Point3<f64>, r: TileRef) {
+        let k = self.key(p);
+        let v = self.map.entry(k).or_default();
+        let pos = v.partition_point(|&x| x < r);
+        v.insert(pos, r);
+    }
+    /// Removes `r` keeping the order of the rest (the counterpart of [`SpatialHash::insert_sorted`]).
+    fn remove_sorted(&mut self, p: &Point3<f64>, r: TileRef) {
+        let k = self.key(p);
+        if let Some(v) = self.map.get_mut(&k) {
+            if let Ok(pos) = v.binary_search(&r) {
+                v.remove(pos);
+            }
+            if v.is_empty() {
+                self.map.remove(&k);
+            }
+        }
     }
     fn remove(&mut self, p: &Point3<f64>, r: TileRef) {
         let k = self.key(p);
@@ -185,7 +208,12 @@ pub struct PlacesLayer {
     pub(crate) submaps: Vec<SubmapRecord>,
     pub(crate) order: HashMap<SubmapId, usize>,
     pub(crate) graph: PlacesGraph,
+    /// Centres of every candidate tile (kept and pruned): edge support, pruning cascades.
     pub(crate) hash: SpatialHash,
+    /// Centres of the kept tiles only (references sorted per cell): pruning tests, edge forming and
+    /// nearest-place queries only look at places, and most candidates of overlapping submaps are
+    /// pruned.
+    pub(crate) kept: SpatialHash,
 }
 
 impl PlacesLayer {
@@ -202,6 +230,7 @@ impl PlacesLayer {
             order: HashMap::new(),
             graph: PlacesGraph::default(),
             hash: SpatialHash::new(cell),
+            kept: SpatialHash::new(cell),
         })
     }
 
@@ -391,6 +420,10 @@ impl PlacesLayer {
                 let old = self.submaps[o].tiles[i].world.centre;
                 self.hash.remove(&old, r);
                 self.hash.insert(&f.centre, r);
+                if self.submaps[o].tiles[i].node.is_some() {
+                    self.kept.remove_sorted(&old, r);
+                    self.kept.insert_sorted(&f.centre, r);
+                }
                 touched.push(old);
                 touched.push(f.centre);
                 self.submaps[o].tiles[i].world = f;
@@ -444,8 +477,8 @@ impl PlacesLayer {
         let max = self.params.overlap_max;
         let mut others: Vec<&TileFrame> = Vec::new();
         let mut keep = true;
-        self.hash.query(&me.centre, self.overlap_radius(), |r| {
-            if keep && r < t && (r >> 32) != (t >> 32) && self.tile(r).node.is_some() {
+        self.kept.query(&me.centre, self.overlap_radius(), |r| {
+            if keep && r < t && (r >> 32) != (t >> 32) {
                 let other = &self.tile(r).world;
                 if same_level(other, &me, self.params.step_height) {
                     let ov = overlap(other, &me, n);
@@ -463,20 +496,30 @@ impl PlacesLayer {
         const K: usize = 8;
         let allowed = (max * (K * K) as f64).floor() as usize;
         let half = 0.5 * n;
-        let mut covered = 0usize;
+        // The verdict depends only on how many samples are covered, so the scan stops as soon as
+        // it is decided either way (more than `allowed` covered, or more than `K^2 - allowed - 1`
+        // uncovered), and the tile that covered the last sample is tried first (neighbouring
+        // samples are mostly covered by the same tile).
+        let (mut covered, mut uncovered) = (0usize, 0usize);
         for i in 0..K {
             for j in 0..K {
                 let a = ((i as f64 + 0.5) / K as f64 - 0.5) * n;
                 let b = ((j as f64 + 0.5) / K as f64 - 0.5) * n;
                 let p = me.centre + me.u.into_inner() * a + me.v.into_inner() * b;
-                let hit = others.iter().any(|o| {
+                let hit = others.iter().position(|o| {
                     let q = p - o.centre;
                     q.dot(&o.u).abs() <= half && q.dot(&o.v).abs() <= half
                 });
-                if hit {
+                if let Some(k) = hit {
+                    others.swap(0, k);
                     covered += 1;
                     if covered > allowed {
                         return false;
+                    }
+                } else {
+                    uncovered += 1;
+                    if uncovered >= K * K - allowed {
+                        return true;
                     }
                 }
             }
@@ -488,7 +531,9 @@ impl PlacesLayer {
     /// Whether the segment between two tiles' centres crosses a blocked cell of submap `o`. A
     /// projective map takes segments to segments, so only the end points are mapped; the segment is
     /// then sampled every half cell in the submap frame (obstacle evidence can be one cell wide, with
-    /// holes where its points were sparser than the cells).
+    /// holes where its points were sparser than the cells). Segments whose bounding box (plus a
+    /// cell) holds no blocked cell of the coarse index are answered without sampling
+    /// ([`BlockedMap::may_cross`]; the same answer, as no sample can fall outside that box).
     fn crosses_blocked(&self, o: usize, ta: &TileFrame, tb: &TileFrame) -> bool {
         let s = &self.submaps[o];
         if s.blocked.levels.is_empty() {
@@ -510,6 +555,9 @@ impl PlacesLayer {
         let (Some(a), Some(b)) = (map(&(ta.centre + d * t0)), map(&(ta.centre + d * t1))) else {
             return false;
         };
+        if !s.blocked.may_cross(&a, &b) {
+            return false;
+        }
         let k = ((b - a).norm() / (0.5 * s.blocked.cell))
             .ceil()
             .clamp(1.0, 4096.0) as usize;
@@ -572,13 +620,16 @@ impl PlacesLayer {
             let was = self.tile(t).node.is_some();
             let (o, i) = unpack(t);
             if keep != was {
+                let c = self.tile(t).world.centre;
                 if keep {
                     let place = self.place_of(t);
                     let n = self.graph.add_node(place);
                     self.submaps[o].tiles[i].node = Some(n);
+                    self.kept.insert_sorted(&c, t);
                     edge_dirty.insert(t);
                 } else if let Some(n) = self.submaps[o].tiles[i].node.take() {
                     self.graph.remove_node(n);
+                    self.kept.remove_sorted(&c, t);
                 }
                 let c = self.tile(t).world.centre;
                 for r in self.hash.collect(&c, ro) {
@@ -599,10 +650,8 @@ impl PlacesLayer {
             }
         }
         let rt = self.support_radius() + 0.625 * self.edge_radius();
-        self.hash.query_many(edge_touched, rt, |r| {
-            if self.tile(r).node.is_some() {
-                edge_dirty.insert(r);
-            }
+        self.kept.query_many(edge_touched, rt, |r| {
+            edge_dirty.insert(r);
         });
         // Drop every edge of the dirty tiles, then re-form them.
         for &t in &edge_dirty {
@@ -620,8 +669,8 @@ impl PlacesLayer {
                 continue;
             };
             let a = self.tile(t).world;
-            self.hash.query(&a.centre, re, |r| {
-                if r == t || (edge_dirty.contains(&r) && r < t) {
+            self.kept.query(&a.centre, re, |r| {
+                if r == t || (r < t && edge_dirty.contains(&r)) {
                     return;
                 }
                 let rb = self.tile(r);
@@ -651,14 +700,22 @@ impl PlacesLayer {
     pub(crate) fn rebuild_hash(&mut self) {
         for s in &mut self.submaps {
             s.submap_from_world = s.world_from_submap.try_inverse();
+            s.blocked.build_index();
         }
-        let mut hash = SpatialHash::new(self.params.edge_factor * self.params.tile_size);
+        let cell = self.params.edge_factor * self.params.tile_size;
+        let mut hash = SpatialHash::new(cell);
+        let mut kept = SpatialHash::new(cell);
         for (o, s) in self.submaps.iter().enumerate() {
             for (i, t) in s.tiles.iter().enumerate() {
+                // references ascend, so plain pushes keep the kept hash's cells sorted
                 hash.insert(&t.world.centre, pack(o, i));
+                if t.node.is_some() {
+                    kept.insert(&t.world.centre, pack(o, i));
+                }
             }
         }
         self.hash = hash;
+        self.kept = kept;
     }
 
     /// The place whose centre is nearest to `p` (Euclidean), or `None` for an empty layer.
@@ -666,12 +723,12 @@ impl PlacesLayer {
         // Search growing cubes in the hash first; fall back to a scan.
         let mut radius = self.edge_radius();
         loop {
-            let cells_per_side = 2.0 * radius / self.hash.cell + 2.0;
-            if cells_per_side.powi(3) > self.hash.map.len() as f64 {
+            let cells_per_side = 2.0 * radius / self.kept.cell + 2.0;
+            if cells_per_side.powi(3) > self.kept.map.len() as f64 {
                 break;
             }
             let mut best: Option<(f64, PlaceId)> = None;
-            self.hash.query(p, radius, |r| {
+            self.kept.query(p, radius, |r| {
                 let t = self.tile(r);
                 if let Some(n) = t.node {
                     let d = (t.world.centre - p).norm();

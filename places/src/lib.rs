@@ -73,6 +73,7 @@
 
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
+mod bits;
 mod error;
 mod io;
 mod layer;

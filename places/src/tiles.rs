@@ -34,9 +34,24 @@
 //! covers the most not-yet-covered cells is added when that is at least [`Params::gap_fill_min_new`]
 //! of a tile; so tiles lie flush against walls and furniture, where a fixed grid would leave a strip
 //! of `n/2` on average uncovered along every obstacle edge.
+//!
+//! **Cost** (one submap of `N` points over `C` cells; every step gives exactly the result of
+//! its direct definition, checked against brute-force references in the unit tests):
+//! * two passes over the ground points (plane coordinates are recomputed rather than stored;
+//!   the cell box follows from the coordinates' min / max, `floor(a / r)` being monotone) and
+//!   one over the other points: `O(N)`, 4 bytes kept per ground point;
+//! * block test and observed closing on bit rasters ([`crate::bits`]): box operations of radius
+//!   `k` cost `O(k)` word operations per 64 cells;
+//! * overhang test: the window OR of the masks is streamed one window row at a time (van Herk /
+//!   Gil-Werman, `O(C)`, `2 S` rows held), and only windows that pass the block test are tested;
+//! * gap filling: the covered cells of the candidate windows of a cell come from running sums
+//!   along rows and columns (`O(S^2)` per cell instead of a local summed-area table);
+//! * keyframe counts: the points are sorted by cell (counting sort), so a tile's points are `S`
+//!   contiguous runs, counted per dense keyframe index (`O(points in the tile)` per tile).
 
 use nalgebra::{Point3, Unit, Vector3};
 
+use crate::bits::Bits;
 use crate::plane::{Plane, fit_plane_with};
 use crate::transform::{TileFrame, local_scale};
 use crate::{KeyframeCount, KeyframeId, Params, PlacesError, SubmapId, SubmapObservation};
@@ -89,9 +104,101 @@ pub(crate) struct BlockedLevel {
     pub w: u32,
     pub h: u32,
     pub bits: Vec<u64>,
+    /// Coarse index, rebuilt rather than saved ([`BlockedLevel::build_coarse`]): bit `k` is set
+    /// when block `k` of `COARSE x COARSE` cells (row-major, `ceil(w / COARSE)` blocks per row)
+    /// holds a blocked cell. Empty means "not built" (every query then answers "maybe").
+    #[serde(skip)]
+    pub coarse: Vec<u64>,
+}
+
+/// Side (cells) of the blocks of [`BlockedLevel::coarse`].
+const COARSE: usize = 8;
+
+impl BlockedLevel {
+    fn coarse_cols(&self) -> usize {
+        (self.w as usize).div_ceil(COARSE)
+    }
+
+    /// Builds the coarse index from `bits`.
+    pub fn build_coarse(&mut self) {
+        let (w, h) = (self.w as usize, self.h as usize);
+        let cw = self.coarse_cols();
+        let mut coarse = vec![0u64; (cw * h.div_ceil(COARSE)).div_ceil(64).max(1)];
+        for j in 0..h {
+            for i in 0..w {
+                let k = j * w + i;
+                if self.bits[k / 64] >> (k % 64) & 1 == 1 {
+                    let b = (j / COARSE) * cw + i / COARSE;
+                    coarse[b / 64] |= 1 << (b % 64);
+                }
+            }
+        }
+        self.coarse = coarse;
+    }
+
+    /// Whether a cell of the absolute box `[i0, i1] x [j0, j1]` may be blocked (exact at the
+    /// resolution of the coarse blocks; `true` when the index is not built).
+    fn may_hold(&self, (i0, i1): (i32, i32), (j0, j1): (i32, i32)) -> bool {
+        if self.coarse.is_empty() {
+            return true;
+        }
+        let (di0, dj0) = ((i0 - self.i0).max(0), (j0 - self.j0).max(0));
+        let (di1, dj1) = (
+            (i1 - self.i0).min(self.w as i32 - 1),
+            (j1 - self.j0).min(self.h as i32 - 1),
+        );
+        if di1 < di0 || dj1 < dj0 {
+            return false;
+        }
+        let cw = self.coarse_cols();
+        let c = COARSE as i32;
+        (dj0 / c..=dj1 / c).any(|bj| {
+            (di0 / c..=di1 / c).any(|bi| {
+                let b = bj as usize * cw + bi as usize;
+                self.coarse[b / 64] >> (b % 64) & 1 == 1
+            })
+        })
+    }
 }
 
 impl BlockedMap {
+    /// Builds every level's coarse index (after tiling and after loading).
+    pub fn build_index(&mut self) {
+        for l in &mut self.levels {
+            l.build_coarse();
+        }
+    }
+
+    /// Whether a point sampled on the segment `[x0, x1]` (submap frame) may lie over a blocked
+    /// cell: `false` only when no level holds a blocked cell within one cell of the box spanned by
+    /// the end points' plane coordinates. The plane coordinates are affine in `x`, so every point
+    /// of the segment has coordinates inside that box, and a sample computed in floating point
+    /// deviates from it by rounding only (`~1e-15` of the coordinates' magnitude, far below a cell
+    /// under the guard below), so [`BlockedMap::blocked`] is `false` at every sample then.
+    pub fn may_cross(&self, x0: &Point3<f64>, x1: &Point3<f64>) -> bool {
+        if self.levels.is_empty()
+            || self.cell.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
+        {
+            return false;
+        }
+        let mag = x0.coords.amax() + x1.coords.amax() + self.origin.coords.amax();
+        if !(mag.is_finite() && mag * 1e-9 < self.cell) {
+            return true;
+        }
+        let (d0, d1) = (x0 - self.origin, x1 - self.origin);
+        let (a0, a1) = (d0.dot(&self.u), d1.dot(&self.u));
+        let (b0, b1) = (d0.dot(&self.v), d1.dot(&self.v));
+        let ci = (
+            ifloor(a0.min(a1) / self.cell) - 1,
+            ifloor(a0.max(a1) / self.cell) + 1,
+        );
+        let cj = (
+            ifloor(b0.min(b1) / self.cell) - 1,
+            ifloor(b0.max(b1) / self.cell) + 1,
+        );
+        self.levels.iter().any(|l| l.may_hold(ci, cj))
+    }
+
     /// Whether the submap-frame point `x` lies over a blocked cell of its level.
     pub fn blocked(&self, x: &Point3<f64>) -> bool {
         if self.levels.is_empty()
@@ -125,6 +232,28 @@ fn ifloor(x: f64) -> i32 {
     t - i32::from(x < t as f64)
 }
 
+/// Dense indices of keyframes: `ids[k]` is the keyframe of index `k`, in order of first
+/// appearance. Points come grouped by keyframe, so the last one is tried before the map.
+#[derive(Default)]
+struct KeyframeIndex {
+    ids: Vec<KeyframeId>,
+    map: std::collections::HashMap<KeyframeId, u32>,
+}
+
+impl KeyframeIndex {
+    fn of(&mut self, kf: KeyframeId) -> u32 {
+        if self.ids.last() == Some(&kf) {
+            return self.ids.len() as u32 - 1;
+        }
+        let next = self.ids.len() as u32;
+        let k = *self.map.entry(kf).or_insert(next);
+        if k == next {
+            self.ids.push(kf);
+        }
+        k
+    }
+}
+
 /// Most cells one level's raster may have; beyond it the placement steps are halved (down to 2), and
 /// then the raster is clipped around the ground centroid.
 const MAX_CELLS: i64 = 1 << 21;
@@ -141,8 +270,9 @@ struct Level {
     j0: i32,
     w: usize,
     h: usize,
-    count: Vec<u32>,
-    hsum: Vec<f64>,
+    /// Per cell: ground-point count and sum of heights, side by side (one cache line per point
+    /// in the accumulation pass).
+    acc: Vec<CellAcc>,
     mask: Vec<u128>,
     /// Height bins of the masks: bin `k` holds heights in `blo + [k, k + 1) bw`.
     blo: f64,
@@ -151,6 +281,10 @@ struct Level {
     /// Box bounds while sizing (absolute cells).
     lo: (i32, i32),
     hi: (i32, i32),
+    /// Plane-coordinate bounds of the level's ground points: `floor(a / r)` is non-decreasing in
+    /// `a`, so the cell box for any cell side `r` follows from them without another pass.
+    amin: (f64, f64),
+    amax: (f64, f64),
 }
 
 impl Level {
@@ -167,17 +301,25 @@ impl Level {
     }
 }
 
-/// Summed-area table over a `w x h` raster: `t[(j) * (w + 1) + i]` = sum over `[0, i) x [0, j)`.
-fn sat<T: Copy + Default + std::ops::Add<Output = T> + std::ops::Sub<Output = T>>(
-    v: &[T],
+/// Ground-point count and height sum of one raster cell.
+#[derive(Debug, Clone, Copy, Default)]
+struct CellAcc {
+    hsum: f64,
+    count: u32,
+}
+
+/// Summed-area table over a `w x h` raster of values `v(j * w + i)`:
+/// `t[j * (w + 1) + i]` = sum over `[0, i) x [0, j)`.
+fn sat_by<T: Copy + Default + std::ops::Add<Output = T> + std::ops::Sub<Output = T>>(
     w: usize,
     h: usize,
+    v: impl Fn(usize) -> T,
 ) -> Vec<T> {
     let mut t = vec![T::default(); (w + 1) * (h + 1)];
     for j in 0..h {
         let mut row = T::default();
         for i in 0..w {
-            row = row + v[j * w + i];
+            row = row + v(j * w + i);
             t[(j + 1) * (w + 1) + i + 1] = t[j * (w + 1) + i + 1] + row;
         }
     }
@@ -195,135 +337,148 @@ fn box_sum<T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T>>(
     t[j1 * s + i1] + t[j0 * s + i0] - t[j0 * s + i1] - t[j1 * s + i0]
 }
 
-/// OR over every `s x s` window (`out[q * wp + p]` for windows with lower-left `(p, q)`,
-/// `wp = w - s + 1`), separably: rows, then columns.
-fn window_or(mask: &[u128], w: usize, h: usize, s: usize) -> Vec<u128> {
-    let (wp, hp) = (w + 1 - s, h + 1 - s);
-    // van Herk / Gil-Werman: per block of `s`, prefix ORs `g` and suffix ORs `f`; the window
-    // `[p, p + s)` is `f[p] | g[p + s - 1]` (three ORs per element whatever `s`).
-    fn pass(src: &[u128], n: usize, s: usize, f: &mut [u128], g: &mut [u128], out: &mut [u128]) {
-        for b in (0..n).step_by(s) {
-            let e = (b + s).min(n);
-            let mut acc = 0u128;
-            for i in b..e {
-                acc |= src[i];
-                g[i] = acc;
-            }
-            acc = 0;
-            for i in (b..e).rev() {
-                acc |= src[i];
-                f[i] = acc;
-            }
-        }
-        for (p, o) in out.iter_mut().enumerate() {
-            *o = f[p] | g[p + s - 1];
-        }
-    }
-    let mut f = vec![0u128; w];
-    let mut g = vec![0u128; w];
-    let mut rows = vec![0u128; wp * h];
-    for j in 0..h {
-        pass(
-            &mask[j * w..(j + 1) * w],
-            w,
-            s,
-            &mut f,
-            &mut g,
-            &mut rows[j * wp..(j + 1) * wp],
-        );
-    }
-    // columns: the same, with whole rows as the elements
-    let mut gg = vec![0u128; wp * h];
-    let mut ff = vec![0u128; wp * h];
-    for b in (0..h).step_by(s) {
-        let e = (b + s).min(h);
-        gg[b * wp..(b + 1) * wp].copy_from_slice(&rows[b * wp..(b + 1) * wp]);
-        for i in b + 1..e {
-            let (prev, cur) = gg.split_at_mut(i * wp);
-            let prev = &prev[(i - 1) * wp..];
-            for ((c, &p), &x) in cur[..wp]
-                .iter_mut()
-                .zip(prev)
-                .zip(&rows[i * wp..(i + 1) * wp])
-            {
-                *c = p | x;
-            }
-        }
-        ff[(e - 1) * wp..e * wp].copy_from_slice(&rows[(e - 1) * wp..e * wp]);
-        for i in (b..e - 1).rev() {
-            let (cur, next) = ff.split_at_mut((i + 1) * wp);
-            let cur = &mut cur[i * wp..];
-            for ((c, &n), &x) in cur
-                .iter_mut()
-                .zip(&next[..wp])
-                .zip(&rows[i * wp..(i + 1) * wp])
-            {
-                *c = n | x;
-            }
-        }
-    }
-    let mut out = vec![0u128; wp * hp];
-    for q in 0..hp {
-        let (f, g) = (
-            &ff[q * wp..(q + 1) * wp],
-            &gg[(q + s - 1) * wp..(q + s) * wp],
-        );
-        for ((o, &a), &b) in out[q * wp..(q + 1) * wp].iter_mut().zip(f).zip(g) {
-            *o = a | b;
-        }
-    }
-    out
+/// OR over every `s x s` window of a `w x h` raster of masks, streamed one output row at a time
+/// (row `q` holds the windows with lower-left `(p, q)`, `p < wp = w - s + 1`), so only `2 s` rows
+/// are ever held instead of four whole rasters.
+///
+/// Separable van Herk / Gil-Werman: along a row, per block of `s` cells, prefix ORs `g` and suffix
+/// ORs `f` give the window `[p, p + s)` as `f[p] | g[p + s - 1]`; the row results `R[j]` are then
+/// combined the same way down the columns: with column blocks of `s` rows starting at `b`,
+/// `F[q] = R[q] | ... | R[b + s - 1]` (suffix within `q`'s block) and
+/// `G[b + s - 1 + k] = R[b + s] | ... | R[b + s + k - 1]` (prefix within the next block), the
+/// window row is `O[b + k] = F[b + k] | G[b + s - 1 + k]`, `O[b] = F[b]`. Three ORs per element,
+/// whatever `s`; bitwise OR is exact, so the order of combination does not matter.
+struct WindowOr<'a> {
+    mask: &'a [u128],
+    w: usize,
+    h: usize,
+    s: usize,
+    wp: usize,
+    hp: usize,
+    /// `F` of the current column block (`s` rows of `wp`).
+    cur: Vec<u128>,
+    /// `R` of the next column block, filled as it is needed.
+    next: Vec<u128>,
+    /// Rows of `next` computed so far.
+    next_rows: usize,
+    /// Running `G` of the next block.
+    gacc: Vec<u128>,
+    out: Vec<u128>,
+    /// Start of the current block and the offset `k` of the next output row in it.
+    b: usize,
+    k: usize,
+    f: Vec<u128>,
+    g: Vec<u128>,
 }
 
-/// Binary dilation (`dilate`) or erosion by a square of half-side `r`, separably with running
-/// counts (rows along the row, columns as whole rows of counts); outside the raster counts as unset.
-fn morph(v: &[bool], w: usize, h: usize, r: usize, dilate: bool) -> Vec<bool> {
-    let full = 2 * r + 1;
-    let keep = |cnt: usize, inside: bool| {
-        if dilate {
-            cnt > 0
+impl<'a> WindowOr<'a> {
+    /// Needs `s <= w` and `s <= h`.
+    fn new(mask: &'a [u128], w: usize, h: usize, s: usize) -> Self {
+        let (wp, hp) = (w + 1 - s, h + 1 - s);
+        let mut me = WindowOr {
+            mask,
+            w,
+            h,
+            s,
+            wp,
+            hp,
+            cur: vec![0; s * wp],
+            next: vec![0; s * wp],
+            next_rows: 0,
+            gacc: vec![0; wp],
+            out: vec![0; wp],
+            b: 0,
+            k: 0,
+            f: vec![0; w],
+            g: vec![0; w],
+        };
+        // the first block is full (h >= s): its R rows, then F in place
+        for j in 0..s {
+            me.row_into(j, true, j);
+        }
+        suffix_rows(&mut me.cur, wp, s);
+        me
+    }
+
+    /// `R[j]` (the row pass of raster row `j`) into row `slot` of `cur` or `next`.
+    fn row_into(&mut self, j: usize, into_cur: bool, slot: usize) {
+        let (w, s, wp) = (self.w, self.s, self.wp);
+        let src = &self.mask[j * w..(j + 1) * w];
+        for b in (0..w).step_by(s) {
+            let e = (b + s).min(w);
+            let mut acc = 0u128;
+            for (g, &x) in self.g[b..e].iter_mut().zip(&src[b..e]) {
+                acc |= x;
+                *g = acc;
+            }
+            acc = 0;
+            for (f, &x) in self.f[b..e].iter_mut().zip(&src[b..e]).rev() {
+                acc |= x;
+                *f = acc;
+            }
+        }
+        let dst = if into_cur {
+            &mut self.cur[slot * wp..(slot + 1) * wp]
         } else {
-            inside && cnt == full
-        }
-    };
-    let mut a = vec![false; w * h];
-    for j in 0..h {
-        let (src, dst) = (&v[j * w..(j + 1) * w], &mut a[j * w..(j + 1) * w]);
-        let mut cnt: usize = src[..r.min(w)].iter().map(|&x| usize::from(x)).sum();
-        for i in 0..w {
-            if i + r < w {
-                cnt += usize::from(src[i + r]);
-            }
-            if i > r {
-                cnt -= usize::from(src[i - r - 1]);
-            }
-            dst[i] = keep(cnt, i >= r && i + r < w);
+            &mut self.next[slot * wp..(slot + 1) * wp]
+        };
+        for (p, o) in dst.iter_mut().enumerate() {
+            *o = self.f[p] | self.g[p + s - 1];
         }
     }
-    let mut out = vec![false; w * h];
-    let mut cnt = vec![0u16; w];
-    for row in a.chunks_exact(w).take(r.min(h)) {
-        for (c, &x) in cnt.iter_mut().zip(row) {
-            *c += u16::from(x);
+
+    /// The next window row (`q = 0, 1, ..., hp - 1` in turn); `None` after the last.
+    fn next_row(&mut self) -> Option<&[u128]> {
+        let (s, wp) = (self.s, self.wp);
+        if self.k == s {
+            // move to the next block: finish its R rows (it is full: b + s < hp + s - 1 < h + 1),
+            // F in place, and it becomes the current block
+            self.b += s;
+            self.k = 0;
+            if self.b >= self.hp {
+                return None;
+            }
+            for slot in self.next_rows..s {
+                self.row_into(self.b + slot, false, slot);
+            }
+            suffix_rows(&mut self.next, wp, s);
+            std::mem::swap(&mut self.cur, &mut self.next);
+            self.next_rows = 0;
         }
-    }
-    for j in 0..h {
-        if j + r < h {
-            for (c, &x) in cnt.iter_mut().zip(&a[(j + r) * w..(j + r + 1) * w]) {
-                *c += u16::from(x);
+        let q = self.b + self.k;
+        if q >= self.hp {
+            return None;
+        }
+        if self.k == 0 {
+            self.out.copy_from_slice(&self.cur[..wp]);
+            self.gacc.iter_mut().for_each(|x| *x = 0);
+        } else {
+            // row b + s + k - 1 < h because q + s - 1 <= h - 1
+            let slot = self.k - 1;
+            let j = self.b + s + slot;
+            debug_assert!(j < self.h && slot == self.next_rows);
+            self.row_into(j, false, slot);
+            self.next_rows += 1;
+            let row = &self.next[slot * wp..(slot + 1) * wp];
+            let cur = &self.cur[self.k * wp..(self.k + 1) * wp];
+            for (((o, g), &r), &c) in self.out.iter_mut().zip(&mut self.gacc).zip(row).zip(cur) {
+                *g |= r;
+                *o = c | *g;
             }
         }
-        if j > r {
-            for (c, &x) in cnt.iter_mut().zip(&a[(j - r - 1) * w..(j - r) * w]) {
-                *c -= u16::from(x);
-            }
-        }
-        let inside = j >= r && j + r < h;
-        for (o, &c) in out[j * w..(j + 1) * w].iter_mut().zip(&cnt) {
-            *o = keep(usize::from(c), inside);
+        self.k += 1;
+        Some(&self.out)
+    }
+}
+
+/// Suffix ORs over the `s` rows of `v` (rows of `wp`), in place: row `i` becomes `R[i] | ... | R[s-1]`.
+fn suffix_rows(v: &mut [u128], wp: usize, s: usize) {
+    for i in (0..s.saturating_sub(1)).rev() {
+        let (a, b) = v.split_at_mut((i + 1) * wp);
+        for (x, &y) in a[i * wp..].iter_mut().zip(&b[..wp]) {
+            *x |= y;
         }
     }
-    out
 }
 
 /// Mask of the bins `ceil(t0)..=floor(t1)` clipped to the mask.
@@ -346,20 +501,14 @@ const FLAT_SPAN: f64 = 0.1;
 /// Height groups (m) within which flat evidence is closed together.
 const FLAT_GROUP: f64 = 0.25;
 
-/// The masks with the flat cells of each height group closed by a square of half-side `rho`
-/// (new cells get the group's lowest bit).
-fn close_flat(
-    mask: &[u128],
-    w: usize,
-    h: usize,
-    rho: usize,
-    flat_bins: u32,
-    group: u32,
-) -> Vec<u128> {
-    let mut out = mask.to_vec();
+/// Closes, in place, the flat cells of each height group of the masks by a square of half-side
+/// `rho` (new cells get the group's lowest bit). The flat cells are found on the input masks
+/// before any is changed.
+fn close_flat(mask: &mut [u128], w: usize, h: usize, rho: usize, flat_bins: u32, group: u32) {
+    let out = mask;
     // (group, cell, lowest bit) of flat cells
     let mut flat: Vec<(u32, usize, u32)> = Vec::new();
-    for (c, &m) in mask.iter().enumerate() {
+    for (c, &m) in out.iter().enumerate() {
         if m != 0 {
             let lo = m.trailing_zeros();
             let hi = 127 - m.leading_zeros();
@@ -384,22 +533,14 @@ fn close_flat(
         let (bi0, bj0) = (i0.saturating_sub(rho), j0.saturating_sub(rho));
         let (bi1, bj1) = ((i1 + rho).min(w - 1), (j1 + rho).min(h - 1));
         let (bw_, bh_) = (bi1 - bi0 + 1, bj1 - bj0 + 1);
-        let mut r = vec![false; bw_ * bh_];
+        let mut r = Bits::new(bw_, bh_);
         for &(_, c, _) in chunk {
-            r[(c / w - bj0) * bw_ + (c % w - bi0)] = true;
+            r.set(c % w - bi0, c / w - bj0);
         }
-        let d = morph(&r, bw_, bh_, rho, true);
-        let e = morph(&d, bw_, bh_, rho, false);
+        let e = r.morph(rho, true).morph(rho, false);
         let bit = 1u128 << chunk.iter().map(|x| x.2).min().unwrap_or(0);
-        for j in 0..bh_ {
-            for i in 0..bw_ {
-                if e[j * bw_ + i] {
-                    out[(j + bj0) * w + i + bi0] |= bit;
-                }
-            }
-        }
+        e.for_each_set(|i, j| out[(j + bj0) * w + i + bi0] |= bit);
     }
-    out
 }
 
 /// Dominant in-plane direction (radians, modulo 90 degrees) of the edges of the raster of
@@ -421,30 +562,33 @@ fn structure_angle(pts: &[(f64, f64)], cell: f64) -> Option<f64> {
     }
     let w = ((amax - amin) / c) as usize + 3;
     let h = ((bmax - bmin) / c) as usize + 3;
-    let mut occ = vec![0.0f32; w * h];
+    // occupancy 0/1 and its 3x3 box sums (0..=9) are small integers: bytes hold them exactly
+    let mut occ = vec![0u8; w * h];
     for &(a, b) in pts {
         let i = ((a - amin) / c) as usize + 1;
         let j = ((b - bmin) / c) as usize + 1;
-        occ[j * w + i] = 1.0;
+        occ[j * w + i] = 1;
     }
-    // 3x3 box blur, then central differences.
-    let mut bl = vec![0.0f32; w * h];
-    for j in 1..h - 1 {
+    // 3x3 box blur (separably: row sums, then column sums), then central differences.
+    let mut rs = vec![0u8; w * h];
+    for j in 0..h {
+        let (src, dst) = (&occ[j * w..(j + 1) * w], &mut rs[j * w..(j + 1) * w]);
         for i in 1..w - 1 {
-            let mut s = 0.0;
-            for dj in 0..3 {
-                for di in 0..3 {
-                    s += occ[(j + dj - 1) * w + i + di - 1];
-                }
-            }
-            bl[j * w + i] = s;
+            dst[i] = src[i - 1] + src[i] + src[i + 1];
         }
     }
+    let mut bl = vec![0u8; w * h];
+    for j in 1..h - 1 {
+        for i in 1..w - 1 {
+            bl[j * w + i] = rs[(j - 1) * w + i] + rs[j * w + i] + rs[(j + 1) * w + i];
+        }
+    }
+    let diff = |x: u8, y: u8| f64::from(i16::from(x) - i16::from(y));
     let (mut re, mut im, mut tot) = (0.0f64, 0.0f64, 0.0f64);
     for j in 2..h.saturating_sub(2) {
         for i in 2..w - 2 {
-            let gx = f64::from(bl[j * w + i + 1] - bl[j * w + i - 1]);
-            let gy = f64::from(bl[(j + 1) * w + i] - bl[(j - 1) * w + i]);
+            let gx = diff(bl[j * w + i + 1], bl[j * w + i - 1]);
+            let gy = diff(bl[(j + 1) * w + i], bl[(j - 1) * w + i]);
             // g^4 = (gx + i gy)^4
             let (r2, i2) = (gx * gx - gy * gy, 2.0 * gx * gy);
             re += r2 * r2 - i2 * i2;
@@ -563,20 +707,18 @@ pub(crate) fn tile_submap(
         (u0, v0)
     };
 
-    // Pass 1: plane coordinates, levels and boxes.
-    struct Pt {
-        a: f64,
-        b: f64,
-        h: f64,
-        slot: u32,
-    }
+    // Pass 1: plane coordinates, levels and boxes. Only each point's level slot is kept (the
+    // plane coordinates are recomputed, bit for bit, in pass 2: cheaper than storing them).
+    let plane_coords = |x: &Point3<f64>| {
+        let d = x - o;
+        (d.dot(&u), d.dot(&v), d.dot(&n))
+    };
     let mut levels: Vec<Level> = Vec::new();
-    let mut pts: Vec<Pt> = Vec::with_capacity(ground.len());
+    // per point: its level slot (pass 1), then its cell (pass 2); `u32::MAX` when ignored
+    let mut cell_idx: Vec<u32> = Vec::with_capacity(ground.len());
     let mut last_slot = 0usize;
     for (gi, g) in ground.iter().enumerate() {
-        let d = g.position - o;
-        let (a, b) = (d.dot(&u), d.dot(&v));
-        let h = d.dot(&n);
+        let (a, b, h) = plane_coords(&g.position);
         if !(a.abs() <= ext && b.abs() <= ext && h.is_finite()) {
             if !g.position.coords.iter().all(|c| c.is_finite()) {
                 return Err(PlacesError::NonFinitePoint {
@@ -584,12 +726,7 @@ pub(crate) fn tile_submap(
                     index: gi,
                 });
             }
-            pts.push(Pt {
-                a,
-                b,
-                h,
-                slot: u32::MAX,
-            });
+            cell_idx.push(u32::MAX);
             continue;
         }
         let level = ifloor(h * level_inv + 0.5);
@@ -603,25 +740,24 @@ pub(crate) fn tile_submap(
                         j0: 0,
                         w: 0,
                         h: 0,
-                        count: Vec::new(),
-                        hsum: Vec::new(),
+                        acc: Vec::new(),
                         mask: Vec::new(),
                         blo: 0.0,
                         bw: 1.0,
                         ibw: 1.0,
                         lo: (i32::MAX, i32::MAX),
                         hi: (i32::MIN, i32::MIN),
+                        amin: (f64::INFINITY, f64::INFINITY),
+                        amax: (f64::NEG_INFINITY, f64::NEG_INFINITY),
                     });
                     levels.len() - 1
                 }
             };
         }
-        pts.push(Pt {
-            a,
-            b,
-            h,
-            slot: last_slot as u32,
-        });
+        let l = &mut levels[last_slot];
+        l.amin = (l.amin.0.min(a), l.amin.1.min(b));
+        l.amax = (l.amax.0.max(a), l.amax.1.max(b));
+        cell_idx.push(last_slot as u32);
     }
     // Cell side: halve the steps while a level's raster would be too large.
     let cell_of = |a: f64, inv_r: f64| ifloor(a * inv_r);
@@ -629,14 +765,9 @@ pub(crate) fn tile_submap(
     loop {
         inv_r = steps as f64 / nl;
         for l in &mut levels {
-            l.lo = (i32::MAX, i32::MAX);
-            l.hi = (i32::MIN, i32::MIN);
-        }
-        for p in pts.iter().filter(|p| p.slot != u32::MAX) {
-            let l = &mut levels[p.slot as usize];
-            let (i, j) = (cell_of(p.a, inv_r), cell_of(p.b, inv_r));
-            l.lo = (l.lo.0.min(i), l.lo.1.min(j));
-            l.hi = (l.hi.0.max(i), l.hi.1.max(j));
+            // min / max of `floor(a / r)` over the points = floor of the min / max `a` (monotone)
+            l.lo = (cell_of(l.amin.0, inv_r), cell_of(l.amin.1, inv_r));
+            l.hi = (cell_of(l.amax.0, inv_r), cell_of(l.amax.1, inv_r));
         }
         let biggest = levels
             .iter()
@@ -668,8 +799,7 @@ pub(crate) fn tile_submap(
         l.w = (i1 - i0 + 1).max(0) as usize;
         l.h = (j1 - j0 + 1).max(0) as usize;
         let cells = l.w * l.h;
-        l.count = vec![0; cells];
-        l.hsum = vec![0.0; cells];
+        l.acc = vec![CellAcc::default(); cells];
         l.mask = vec![0; cells];
     }
     // Height bins per level, relative to its base `k * ls`: `(-ls / 2 + dmin, ls / 2 + dmax]`.
@@ -680,24 +810,41 @@ pub(crate) fn tile_submap(
         l.ibw = 1.0 / l.bw;
     }
 
-    // Pass 2: accumulate ground points (cell index kept for the keyframe pass).
-    let mut cell_idx: Vec<u32> = vec![u32::MAX; pts.len()];
-    for (k, p) in pts.iter().enumerate() {
-        if p.slot == u32::MAX {
+    // Pass 2: accumulate ground points. `cell_idx` turns from the slot into the cell index
+    // within all levels' cells (level `s` owns `[base[s], base[s + 1])`), for the keyframe pass.
+    let mut base = Vec::with_capacity(levels.len() + 1);
+    base.push(0usize);
+    for l in &levels {
+        base.push(base[base.len() - 1] + l.w * l.h);
+    }
+    // cell indices must fit in u32 (`u32::MAX` marks ignored points)
+    let fits = base[levels.len()] < u32::MAX as usize;
+    // dense keyframe index of each point (for the keyframe counts)
+    let mut kfi = KeyframeIndex::default();
+    let mut kf_idx: Vec<u32> = Vec::with_capacity(ground.len());
+    for (g, ci) in ground.iter().zip(cell_idx.iter_mut()) {
+        kf_idx.push(kfi.of(g.keyframe));
+        if *ci == u32::MAX {
             continue;
         }
-        let (i, j) = (cell_of(p.a, inv_r), cell_of(p.b, inv_r));
-        let l = &mut levels[p.slot as usize];
+        let slot = *ci as usize;
+        *ci = u32::MAX;
+        let (a, b, h) = plane_coords(&g.position);
+        let (i, j) = (cell_of(a, inv_r), cell_of(b, inv_r));
+        let l = &mut levels[slot];
         if let Some(c) = l.cell(i, j) {
-            l.count[c] += 1;
-            l.hsum[c] += p.h;
-            cell_idx[k] = c as u32;
+            let e = &mut l.acc[c];
+            e.count += 1;
+            e.hsum += h;
+            if fits {
+                *ci = (base[slot] + c) as u32;
+            }
         }
         if levels.len() > 1 {
             // a higher ground level blocks the levels below it like any other point
-            let lv = levels[p.slot as usize].level;
+            let lv = levels[slot].level;
             for l in levels.iter_mut().filter(|l| l.level < lv) {
-                if let (Some(c), Some(bit)) = (l.cell(i, j), l.bin(p.h)) {
+                if let (Some(c), Some(bit)) = (l.cell(i, j), l.bin(h)) {
                     l.mask[c] |= 1u128 << bit;
                 }
             }
@@ -757,36 +904,46 @@ pub(crate) fn tile_submap(
         level_spacing: ls,
         levels: Vec::new(),
     };
-    for l in &levels {
+    for (slot, l) in levels.iter_mut().enumerate() {
         if l.w < steps || l.h < steps {
             continue;
         }
         let (w, h) = (l.w, l.h);
         let (wp, hp) = (w + 1 - steps, h + 1 - steps);
-        let csat = sat(&l.count, w, h);
-        // Observed cells: ground cells, closed (dilate, then erode) by a square of half-side `rc`.
-        let obs_cells: Vec<u32> = if rc == 0 {
-            l.count.iter().map(|&c| u32::from(c > 0)).collect()
+        let csat = sat_by(w, h, |c| l.acc[c].count);
+        let hsat = sat_by(w, h, |c| l.acc[c].hsum);
+        // Block test, separably on bit rows. `occ` marks observed blocks by their lower-left cell:
+        // at least `min_q` ground points, or an observed cell (ground cells closed, i.e. dilated
+        // then eroded, by a square of half-side `rc`); `quads` ANDs the `blocks` blocks along a
+        // tile's row, then along its column.
+        let (wb, hb) = (w + 1 - bs, h + 1 - bs);
+        let seen = Bits::from_fn(w, h, |c| l.acc[c].count > 0);
+        let closed = (rc > 0).then(|| seen.morph(rc, true).morph(rc, false));
+        let occ = if min_q == 1 {
+            // ">= 1 point in the block" is "some ground cell in the block"
+            let mut src = seen;
+            if let Some(c) = &closed {
+                src.or_with(c);
+            }
+            src.window_any(bs)
         } else {
-            let seen: Vec<bool> = l.count.iter().map(|&c| c > 0).collect();
-            let d = morph(&seen, w, h, rc, true);
-            morph(&d, w, h, rc, false)
-                .into_iter()
-                .map(u32::from)
-                .collect()
+            let mut occ = Bits::from_fn(wb, hb, |k| {
+                let (i, j) = (k % wb, k / wb);
+                box_sum(&csat, w, (i, j), (i + bs, j + bs)) >= min_q
+            });
+            if let Some(c) = &closed {
+                occ.or_with(&c.window_any(bs));
+            }
+            occ
         };
-        let osat = sat(&obs_cells, w, h);
-        let hsat = sat(&l.hsum, w, h);
-        let closed;
-        let mask: &[u128] = if flat_rho > 0 {
+        let quads = occ.all_along_rows(blocks, bs).all_along_cols(blocks, bs);
+        debug_assert_eq!((quads.w, quads.h), (wp, hp));
+        let mut mask = std::mem::take(&mut l.mask);
+        if flat_rho > 0 {
             let flat_bins = ((FLAT_SPAN * inv_s) / l.bw).floor() as u32;
             let group_bins = (((FLAT_GROUP * inv_s) / l.bw).round() as u32).max(1);
-            closed = close_flat(&l.mask, w, h, flat_rho, flat_bins, group_bins);
-            &closed
-        } else {
-            &l.mask
-        };
-        let wor = window_or(mask, w, h, steps);
+            close_flat(&mut mask, w, h, flat_rho, flat_bins, group_bins);
+        }
         {
             // bins whose centre lies in (base + dmin, base + dmax]: evidence over the level's floor
             let base = f64::from(l.level) * ls;
@@ -806,6 +963,7 @@ pub(crate) fn tile_submap(
                 w: w as u32,
                 h: h as u32,
                 bits,
+                coarse: Vec::new(),
             });
         }
         let mut valid = vec![false; wp * hp];
@@ -814,43 +972,61 @@ pub(crate) fn tile_submap(
             box_sum(&hsat, w, (p, q), (p + steps, q + steps)) / f64::from(c)
         };
         let mut phase = vec![0u32; steps * steps];
-        // Block test, separably: `occ` marks observed blocks by their lower-left cell, `rows` ANDs
-        // the `blocks` blocks along a tile's row, `ok` ANDs those along its column.
-        let (wb, hb) = (w + 1 - bs, h + 1 - bs);
-        let mut occ = vec![false; wb * hb];
-        for j in 0..hb {
-            for i in 0..wb {
-                occ[j * wb + i] = box_sum(&csat, w, (i, j), (i + bs, j + bs)) >= min_q
-                    || (rc > 0 && box_sum(&osat, w, (i, j), (i + bs, j + bs)) > 0);
-            }
-        }
-        let mut rows = vec![false; wp * hb];
-        for j in 0..hb {
-            let src = &occ[j * wb..(j + 1) * wb];
-            for (p, d) in rows[j * wp..(j + 1) * wp].iter_mut().enumerate() {
-                *d = (0..blocks).all(|k| src[p + k * bs]);
-            }
-        }
+        let mut wor = WindowOr::new(&mask, w, h, steps);
+        let (pi0, pj0) = (
+            l.i0.rem_euclid(steps as i32) as usize,
+            l.j0.rem_euclid(steps as i32) as usize,
+        );
+        let pmod: Vec<usize> = (0..wp).map(|p| (p + pi0) % steps).collect();
         for q in 0..hp {
-            for p in 0..wp {
-                let quads_ok = (0..blocks).all(|k| rows[(q + k * bs) * wp + p]);
-                if !quads_ok {
-                    continue;
+            let Some(wrow) = wor.next_row() else {
+                break;
+            };
+            let prow = ((q + pj0) % steps) * steps;
+            for (m, &word) in quads.row(q).iter().enumerate() {
+                let mut x = word;
+                while x != 0 {
+                    let p = m * 64 + x.trailing_zeros() as usize;
+                    x &= x - 1;
+                    let evidence = wrow[p];
+                    if evidence != 0 {
+                        // bins whose centre lies in (m + dmin, m + dmax]
+                        let m = tile_height(p, q);
+                        let t0 = f64::from(ifloor((m + dmin - l.blo) * l.ibw - 0.5) + 1);
+                        let t1 = f64::from(ifloor((m + dmax - l.blo) * l.ibw - 0.5));
+                        if evidence & band_bits(t0, t1) != 0 {
+                            continue;
+                        }
+                    }
+                    valid[q * wp + p] = true;
+                    phase[prow + pmod[p]] += 1;
                 }
-                let evidence = wor[q * wp + p];
-                if evidence != 0 {
-                    // bins whose centre lies in (m + dmin, m + dmax]
+            }
+        }
+        #[cfg(test)]
+        if tests::CROSS_CHECK.with(|c| c.get()) {
+            let counts: Vec<u32> = l.acc.iter().map(|c| c.count).collect();
+            let want = tests::reference_valid(&tests::RefLevel {
+                w,
+                h,
+                steps,
+                blocks,
+                min_q,
+                rc,
+                counts: &counts,
+                mask: &mask,
+                band: &|p, q| {
                     let m = tile_height(p, q);
                     let t0 = f64::from(ifloor((m + dmin - l.blo) * l.ibw - 0.5) + 1);
                     let t1 = f64::from(ifloor((m + dmax - l.blo) * l.ibw - 0.5));
-                    if evidence & band_bits(t0, t1) != 0 {
-                        continue;
-                    }
-                }
-                valid[q * wp + p] = true;
-                phase[((q + l.j0.rem_euclid(steps as i32) as usize) % steps) * steps
-                    + (p + l.i0.rem_euclid(steps as i32) as usize) % steps] += 1;
-            }
+                    band_bits(t0, t1)
+                },
+            });
+            assert!(
+                want == valid,
+                "valid windows differ from the brute-force reference"
+            );
+            tests::CHECKED.with(|c| c.set(c.get() + valid.iter().filter(|&&v| v).count()));
         }
         // Regular grid at the best phase (absolute lattice, so it does not depend on the box).
         let best = (0..phase.len())
@@ -911,7 +1087,7 @@ pub(crate) fn tile_submap(
             }
         }
         let area = (steps * steps) as u32;
-        let mut local: Vec<u32> = Vec::new();
+        let (mut rc, mut cov): (Vec<u32>, Vec<u32>) = (Vec::new(), Vec::new());
         for cj in 0..h {
             for ci in 0..w {
                 let c = cj * w + ci;
@@ -919,18 +1095,33 @@ pub(crate) fn tile_submap(
                     continue;
                 }
                 let mut best: Option<(u32, usize, usize)> = None;
-                // local summed-area table of `covered` over the candidates' cells
+                // Covered cells of every candidate window `(p, q)`, `p0 <= p <= p1`,
+                // `q0 <= q <= q1` (the tiles holding the cell), by running sums: along each row,
+                // `rc(j, p + 1) = rc(j, p) + covered(p + S, j) - covered(p, j)`, then down the
+                // columns, `cov(p, q + 1) = cov(p, q) + rc(q + S, p) - rc(q, p)` (exact integers).
                 let (q0, p0) = (cj.saturating_sub(steps - 1), ci.saturating_sub(steps - 1));
                 let (q1, p1) = (cj.min(hp - 1), ci.min(wp - 1));
-                let (lw, lh) = (p1 + steps - p0, q1 + steps - q0);
-                local.clear();
-                local.resize((lw + 1) * (lh + 1), 0);
-                for j in 0..lh {
-                    let row = &covered[(q0 + j) * w + p0..(q0 + j) * w + p0 + lw];
-                    let mut acc = 0u32;
-                    for (i, &x) in row.iter().enumerate() {
-                        acc += u32::from(x);
-                        local[(j + 1) * (lw + 1) + i + 1] = local[j * (lw + 1) + i + 1] + acc;
+                let (np, nq) = (p1 - p0 + 1, q1 - q0 + 1);
+                let nr = nq + steps - 1;
+                rc.clear();
+                rc.resize(nr * np, 0);
+                for (jj, out) in rc.chunks_exact_mut(np).enumerate() {
+                    let row = &covered[(q0 + jj) * w..(q0 + jj + 1) * w];
+                    let mut acc: u32 = row[p0..p0 + steps].iter().map(|&x| u32::from(x)).sum();
+                    out[0] = acc;
+                    for k in 1..np {
+                        acc = acc + u32::from(row[p0 + k - 1 + steps]) - u32::from(row[p0 + k - 1]);
+                        out[k] = acc;
+                    }
+                }
+                cov.clear();
+                cov.resize(nq * np, 0);
+                for k in 0..np {
+                    let mut acc: u32 = (0..steps).map(|jj| rc[jj * np + k]).sum();
+                    cov[k] = acc;
+                    for qq in 1..nq {
+                        acc = acc + rc[(qq - 1 + steps) * np + k] - rc[(qq - 1) * np + k];
+                        cov[qq * np + k] = acc;
                     }
                 }
                 for q in q0..=q1 {
@@ -938,13 +1129,7 @@ pub(crate) fn tile_submap(
                         if !valid[q * wp + p] {
                             continue;
                         }
-                        let cov = box_sum(
-                            &local,
-                            lw,
-                            (p - p0, q - q0),
-                            (p - p0 + steps, q - q0 + steps),
-                        );
-                        let new = area - cov;
+                        let new = area - cov[(q - q0) * np + (p - p0)];
                         if best.is_none_or(|(bn, _, _)| new > bn) {
                             best = Some((new, p, q));
                         }
@@ -958,51 +1143,62 @@ pub(crate) fn tile_submap(
                 }
             }
         }
-        // Tiles, with their keyframe counts (cell -> chosen tiles, then one pass over the points).
+        // Tiles, with their keyframe counts: the level's points are sorted by cell (counting sort
+        // on `count`), so a tile's points are `steps` contiguous runs, one per row of its cells.
         chosen.sort_by_key(|&(p, q)| (q, p));
-        let mut offsets = vec![0u32; w * h + 1];
+        // `end[c]`: one past the last point of cell `c` in `by_cell` (after the fill below)
+        let mut end = vec![0u32; w * h];
+        let mut acc = 0u32;
+        for (e, c) in end.iter_mut().zip(&l.acc) {
+            *e = acc;
+            acc += c.count;
+        }
+        let (lo, hi) = (base[slot], base[slot + 1]);
+        let mut by_cell = vec![0u32; acc as usize];
+        for ((g, &ci), &kf) in ground.iter().zip(&cell_idx).zip(&kf_idx) {
+            let c = if fits {
+                let ci = ci as usize;
+                if ci < lo || ci >= hi {
+                    continue;
+                }
+                ci - lo
+            } else {
+                // more than 2^32 cells over all levels (thousands of levels): recompute
+                let (a, b, hh) = plane_coords(&g.position);
+                if !(a.abs() <= ext && b.abs() <= ext && hh.is_finite())
+                    || ifloor(hh * level_inv + 0.5) != l.level
+                {
+                    continue;
+                }
+                match l.cell(cell_of(a, inv_r), cell_of(b, inv_r)) {
+                    Some(c) => c,
+                    None => continue,
+                }
+            };
+            let e = &mut end[c];
+            by_cell[*e as usize] = kf;
+            *e += 1;
+        }
+        let start_of = |c: usize| if c == 0 { 0 } else { end[c - 1] as usize };
+        let mut kfs: Vec<Vec<(KeyframeId, u32)>> = Vec::with_capacity(chosen.len());
+        let mut counts = vec![0u32; kfi.ids.len()];
+        let mut touched: Vec<u32> = Vec::new();
         for &(p, q) in &chosen {
             for j in q..q + steps {
-                for i in p..p + steps {
-                    offsets[j * w + i + 1] += 1;
-                }
-            }
-        }
-        for c in 0..w * h {
-            offsets[c + 1] += offsets[c];
-        }
-        let mut fill = offsets.clone();
-        let mut members = vec![0u32; offsets[w * h] as usize];
-        for (t, &(p, q)) in chosen.iter().enumerate() {
-            for j in q..q + steps {
-                for i in p..p + steps {
-                    let c = j * w + i;
-                    members[fill[c] as usize] = t as u32;
-                    fill[c] += 1;
-                }
-            }
-        }
-        let slot = levels.iter().position(|x| x.level == l.level).unwrap_or(0) as u32;
-        let mut kfs: Vec<Vec<(KeyframeId, u32)>> = vec![Vec::new(); chosen.len()];
-        for (k, pt) in pts.iter().enumerate() {
-            if pt.slot != slot || cell_idx[k] == u32::MAX {
-                continue;
-            }
-            let c = cell_idx[k] as usize;
-            let kf = ground[k].keyframe;
-            for &t in &members[offsets[c] as usize..offsets[c + 1] as usize] {
-                let list = &mut kfs[t as usize];
-                match list.last_mut() {
-                    Some((x, n)) if *x == kf => *n += 1,
-                    _ => {
-                        if let Some(e) = list.iter_mut().find(|(x, _)| *x == kf) {
-                            e.1 += 1;
-                        } else {
-                            list.push((kf, 1));
-                        }
+                let run = &by_cell[start_of(j * w + p)..end[j * w + p + steps - 1] as usize];
+                for &k in run {
+                    let c = &mut counts[k as usize];
+                    if *c == 0 {
+                        touched.push(k);
                     }
+                    *c += 1;
                 }
             }
+            let list = touched
+                .drain(..)
+                .map(|k| (kfi.ids[k as usize], std::mem::take(&mut counts[k as usize])))
+                .collect();
+            kfs.push(list);
         }
         for (t, &(p, q)) in chosen.iter().enumerate() {
             let m = tile_height(p, q);
@@ -1029,10 +1225,258 @@ pub(crate) fn tile_submap(
         }
     }
     tiles.sort_by_key(|t| (t.key[2], t.key[1], t.key[0]));
+    blocked.build_index();
     Ok(SubmapTiling {
         plane,
         scale,
         tiles,
         blocked,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    //! The optimized tiling against straightforward references on sim submaps.
+    use super::*;
+    use crate::GroundPoint;
+    use nalgebra::Isometry3;
+    use sim::{Intrinsics, TrajectoryParams, World, WorldParams, render};
+    use std::cell::Cell;
+
+    thread_local! {
+        /// When set, `tile_submap` checks every level's valid windows against [`reference_valid`].
+        pub(super) static CROSS_CHECK: Cell<bool> = const { Cell::new(false) };
+        /// Valid windows checked so far.
+        pub(super) static CHECKED: Cell<usize> = const { Cell::new(0) };
+    }
+
+    /// One level's rasters as `tile_submap` has them before placement.
+    pub(super) struct RefLevel<'a> {
+        pub w: usize,
+        pub h: usize,
+        pub steps: usize,
+        pub blocks: usize,
+        pub min_q: u32,
+        pub rc: usize,
+        pub counts: &'a [u32],
+        /// Height masks after the flat closing.
+        pub mask: &'a [u128],
+        /// Bins of the band `(m + d_min, m + d_max]` for the tile's mean height `m`.
+        pub band: &'a dyn Fn(usize, usize) -> u128,
+    }
+
+    /// Brute force: a window is valid when every block holds `min_q` points or a cell of the
+    /// closed observed raster, and the OR of its cells' masks has no bit in its band.
+    pub(super) fn reference_valid(l: &RefLevel<'_>) -> Vec<bool> {
+        let (w, h, s) = (l.w, l.h, l.steps);
+        let bs = s / l.blocks;
+        let seen: Vec<bool> = l.counts.iter().map(|&c| c > 0).collect();
+        // closing by counting (outside the raster counts as unset)
+        let morph = |v: &[bool], dilate: bool| -> Vec<bool> {
+            let r = l.rc as isize;
+            let mut out = vec![false; w * h];
+            for j in 0..h as isize {
+                for i in 0..w as isize {
+                    let mut cnt = 0;
+                    for dj in -r..=r {
+                        for di in -r..=r {
+                            let (x, y) = (i + di, j + dj);
+                            if x >= 0 && y >= 0 && x < w as isize && y < h as isize {
+                                cnt += usize::from(v[y as usize * w + x as usize]);
+                            }
+                        }
+                    }
+                    let full = ((2 * r + 1) * (2 * r + 1)) as usize;
+                    out[j as usize * w + i as usize] = if dilate { cnt > 0 } else { cnt == full };
+                }
+            }
+            out
+        };
+        let closed = if l.rc > 0 {
+            morph(&morph(&seen, true), false)
+        } else {
+            vec![false; w * h]
+        };
+        let (wp, hp) = (w + 1 - s, h + 1 - s);
+        let mut valid = vec![false; wp * hp];
+        for q in 0..hp {
+            for p in 0..wp {
+                let blocks_ok = (0..l.blocks).all(|by| {
+                    (0..l.blocks).all(|bx| {
+                        let cells = (0..bs).flat_map(|dj| {
+                            (0..bs).map(move |di| (q + by * bs + dj) * w + p + bx * bs + di)
+                        });
+                        let pts: u32 = cells.clone().map(|c| l.counts[c]).sum();
+                        pts >= l.min_q || cells.clone().any(|c| closed[c])
+                    })
+                });
+                if !blocks_ok {
+                    continue;
+                }
+                let mut evidence = 0u128;
+                for dj in 0..s {
+                    for di in 0..s {
+                        evidence |= l.mask[(q + dj) * w + p + di];
+                    }
+                }
+                valid[q * wp + p] = evidence == 0 || evidence & (l.band)(p, q) == 0;
+            }
+        }
+        valid
+    }
+
+    #[test]
+    fn window_or_stream_matches_brute_force() {
+        let (w, h) = (53, 41);
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mask: Vec<u128> = (0..w * h)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                if x.is_multiple_of(7) {
+                    1u128 << (x % 128)
+                } else {
+                    0
+                }
+            })
+            .collect();
+        for s in [2, 3, 8, 16] {
+            let mut wor = WindowOr::new(&mask, w, h, s);
+            for q in 0..h + 1 - s {
+                let row = wor.next_row().expect("row").to_vec();
+                for (p, &got) in row.iter().enumerate() {
+                    let mut want = 0u128;
+                    for dj in 0..s {
+                        for di in 0..s {
+                            want |= mask[(q + dj) * w + p + di];
+                        }
+                    }
+                    assert_eq!(got, want, "s {s} window ({p}, {q})");
+                }
+            }
+            assert!(wor.next_row().is_none());
+        }
+    }
+
+    /// The first `n` submaps (16 keyframes each, every 6th frame) of the default sim world at
+    /// quarter resolution, in their first keyframe's frame.
+    type SubmapPoints = (Vec<GroundPoint>, Vec<Point3<f64>>, nalgebra::Matrix4<f64>);
+
+    fn sim_submaps(n: usize) -> Vec<SubmapPoints> {
+        let world = World::generate(&WorldParams::default()).expect("world");
+        let poses = world
+            .trajectory(&TrajectoryParams::default())
+            .expect("trajectory");
+        let k = Intrinsics::default().scaled(0.25);
+        let keyframes: Vec<(usize, Isometry3<f64>)> = poses
+            .iter()
+            .enumerate()
+            .step_by(6)
+            .map(|(i, p)| (i, p.world_from_camera))
+            .collect();
+        keyframes
+            .chunks(16)
+            .take(n)
+            .map(|chunk| {
+                let world_from_submap = chunk[0].1;
+                let submap_from_world = world_from_submap.inverse();
+                let (mut ground, mut other) = (Vec::new(), Vec::new());
+                for &(i, world_from_camera) in chunk {
+                    let frame = render(&world, &k, &world_from_camera);
+                    let submap_from_camera = submap_from_world * world_from_camera;
+                    for v in 0..frame.height {
+                        for u in 0..frame.width {
+                            let idx = frame.index(u, v);
+                            let d = frame.depth[idx];
+                            if !d.is_finite() {
+                                continue;
+                            }
+                            let p = submap_from_camera
+                                * k.backproject(u as f64, v as f64, f64::from(d));
+                            if frame.ground[idx] {
+                                ground.push(GroundPoint {
+                                    position: p,
+                                    keyframe: KeyframeId(i as u64),
+                                });
+                            } else {
+                                other.push(p);
+                            }
+                        }
+                    }
+                }
+                (ground, other, world_from_submap.to_homogeneous())
+            })
+            .collect()
+    }
+
+    /// On sim submaps: the valid windows equal the brute-force reference (checked inside
+    /// `tile_submap`), and every tile's point and keyframe counts and height equal a direct count
+    /// over the ground points.
+    #[test]
+    fn tiling_matches_straightforward_reference_on_sim_submaps() {
+        let params = Params::default();
+        CROSS_CHECK.with(|c| c.set(true));
+        let mut tiles_checked = 0;
+        for (s, (ground, other, h)) in sim_submaps(4).into_iter().enumerate() {
+            let obs = SubmapObservation {
+                ground: &ground,
+                other: &other,
+                world_from_submap: h,
+                up_hint: None,
+            };
+            let tiling = tile_submap(SubmapId(s as u64), &obs, &params).expect("tiling");
+            // Cells of the ground points, recomputed with tile_submap's own formulas.
+            let bm = &tiling.blocked;
+            let inv_s = 1.0 / tiling.scale;
+            let nl = params.tile_size * inv_s;
+            let steps = (nl / bm.cell).round() as usize;
+            let inv_r = steps as f64 / nl;
+            let level_inv = tiling.scale / params.level_spacing;
+            let ext = params.max_extent * inv_s;
+            let cells: Vec<Option<(i32, i32, i32, f64)>> = ground
+                .iter()
+                .map(|g| {
+                    let d = g.position - bm.origin;
+                    let (a, b, hh) = (d.dot(&bm.u), d.dot(&bm.v), d.dot(&bm.n));
+                    (a.abs() <= ext && b.abs() <= ext && hh.is_finite()).then(|| {
+                        let level = ifloor(hh * level_inv + 0.5);
+                        (ifloor(a * inv_r), ifloor(b * inv_r), level, hh)
+                    })
+                })
+                .collect();
+            assert!(!tiling.tiles.is_empty(), "submap {s} has no tiles");
+            for t in &tiling.tiles {
+                let [pa, qa, level] = t.key;
+                let mut counts: std::collections::BTreeMap<KeyframeId, u32> = Default::default();
+                let (mut n, mut hsum) = (0u32, 0.0);
+                for (g, c) in ground.iter().zip(&cells) {
+                    if let Some((i, j, lv, hh)) = *c
+                        && lv == level
+                        && (pa..pa + steps as i32).contains(&i)
+                        && (qa..qa + steps as i32).contains(&j)
+                    {
+                        *counts.entry(g.keyframe).or_default() += 1;
+                        n += 1;
+                        hsum += hh;
+                    }
+                }
+                let want: Vec<KeyframeCount> = counts
+                    .into_iter()
+                    .map(|(keyframe, points)| KeyframeCount { keyframe, points })
+                    .collect();
+                assert_eq!(t.keyframes, want, "submap {s} tile {:?}", t.key);
+                assert_eq!(t.points, n);
+                let height = (t.frame.centre - bm.origin).dot(&bm.n);
+                assert!((height - hsum / f64::from(n)).abs() < 1e-9);
+                tiles_checked += 1;
+            }
+        }
+        CROSS_CHECK.with(|c| c.set(false));
+        let windows = CHECKED.with(|c| c.get());
+        assert!(
+            tiles_checked > 100 && windows > 1000,
+            "{tiles_checked} tiles, {windows} windows"
+        );
+    }
 }
