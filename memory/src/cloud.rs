@@ -15,8 +15,15 @@ use crate::image::{FloatImage, Intrinsics, Mask};
 #[serde(default)]
 pub struct CloudParams {
     /// Erode the mask by a `(2r+1)^2` square before back-projection: mask edges straddle depth
-    /// discontinuities ("flying pixels"). Default 2 px.
+    /// discontinuities ("flying pixels"). Default 2 px. A small mask is eroded less (see
+    /// [`Self::erode_min_keep`]).
     pub erode_radius: u32,
+    /// The erosion radius actually used is the largest `r <= erode_radius` whose eroded mask
+    /// keeps at least this fraction of the mask's usable pixels and at least [`Self::min_points`]
+    /// of them (`r = 0` when none does). A 2 px erosion takes a 7 px wide knob or washer (30 to
+    /// 50 pixels, what a 5 cm part covers at 2 m) down to 9 pixels or none, so without this rule
+    /// small parts were never mapped; on large masks the rule changes nothing (default 0.25).
+    pub erode_min_keep: f64,
     /// Pixels are sampled on a regular stride so that at most this many are back-projected
     /// (a box needs a few thousand points, not 100k). Default 3000.
     pub max_points: usize,
@@ -41,6 +48,7 @@ impl Default for CloudParams {
     fn default() -> Self {
         Self {
             erode_radius: 2,
+            erode_min_keep: 0.25,
             max_points: 3000,
             sor_neighbours: 10,
             sor_std_ratio: 2.0,
@@ -132,28 +140,44 @@ pub fn backproject_mask(
     }
     // erosion clears pixels whose window leaves the crop: outside it the mask is unset, and at
     // the image border the crop border is the image border, so this equals eroding the full mask
-    let cropped = Mask {
+    let base = Mask {
         width: cw as u32,
         height: ch as u32,
         data: crop,
-    }
-    .eroded(params.erode_radius);
-    let usable = |cu: usize, cv: usize| {
+    };
+    // usable = in the (eroded) mask, valid depth, confident
+    let usable_in = |m: &Mask, cu: usize, cv: usize| {
         let i = (cv + v0) * wu + cu + u0;
-        cropped.data[cv * cw + cu] && {
+        m.data[cv * cw + cu] && {
             let d = depth.data[i];
             d.is_finite() && d > 0.0 && confidence.is_none_or(|c| c.data[i] >= threshold)
         }
     };
-    let mut count = 0usize;
-    for cv in 0..ch {
-        for cu in 0..cw {
-            count += usize::from(usable(cu, cv));
+    let count_in = |m: &Mask| {
+        let mut n = 0usize;
+        for cv in 0..ch {
+            for cu in 0..cw {
+                n += usize::from(usable_in(m, cu, cv));
+            }
         }
-    }
-    if count == 0 {
+        n
+    };
+    let full = count_in(&base);
+    if full == 0 {
         return Ok(MaskCloud::default());
     }
+    // the largest radius that leaves enough of the mask (CloudParams::erode_min_keep)
+    let mut chosen: Option<(Mask, usize)> = None;
+    for r in (1..=params.erode_radius).rev() {
+        let e = base.eroded(r);
+        let n = count_in(&e);
+        if n >= params.min_points.max(1) && n as f64 >= params.erode_min_keep * full as f64 {
+            chosen = Some((e, n));
+            break;
+        }
+    }
+    let (cropped, count) = chosen.unwrap_or((base, full));
+    let usable = |cu: usize, cv: usize| usable_in(&cropped, cu, cv);
     let stride = ((count as f64 / params.max_points.max(1) as f64)
         .sqrt()
         .ceil() as usize)

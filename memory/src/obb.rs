@@ -26,7 +26,8 @@ pub enum BoxFit {
     Pca,
     /// The tightest box among: the gravity-aligned box (vertical = world up, footprint = the
     /// minimum-area rectangle of the points projected on the ground plane: rotating calipers over
-    /// the 2-D convex hull, exact for a fixed vertical), and the tilted candidates (the PCA box and
+    /// the 2-D convex hull, exact for a fixed vertical; among near-ties the rectangle whose sides
+    /// carry the most points, see [`SUPPORT_SLACK`]), and the tilted candidates (the PCA box and
     /// the caliper box about the principal axis nearest the vertical). A tilted candidate wins only when its volume
     /// is below [`GRAVITY_PRIOR`] times the gravity-aligned one.
     #[default]
@@ -304,7 +305,8 @@ impl OrientedBox {
         Some(Self::fit_in_frame(points, r))
     }
 
-    /// Tightest box with one axis fixed to `vertical` (rotating calipers on the projected hull).
+    /// Tightest box with one axis fixed to `vertical` (rotating calipers on the projected hull;
+    /// among rectangles within [`SUPPORT_SLACK`] of the minimum area, the best supported one).
     pub fn fit_with_vertical(points: &[Point3<f64>], vertical: &Vector3<f64>) -> Option<Self> {
         let a = vertical.try_normalize(1e-12)?;
         if points.is_empty() {
@@ -315,8 +317,8 @@ impl OrientedBox {
             .iter()
             .map(|p| Point2::new(b1.dot(&p.coords), b2.dot(&p.coords)))
             .collect();
-        let hull = convex_hull_2d(p2);
-        let (dir, _) = min_area_rectangle(&hull);
+        let hull = convex_hull_2d(p2.clone());
+        let dir = supported_rectangle(&hull, &p2, SUPPORT_SLACK);
         let e1 = b1 * dir.x + b2 * dir.y;
         let e2 = a.cross(&e1);
         let r = Matrix3::from_columns(&[e1, e2, a]);
@@ -414,6 +416,80 @@ pub fn convex_hull_2d(mut pts: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
     }
     hull.pop();
     hull
+}
+
+/// [`OrientedBox::fit_with_vertical`] takes, among the rectangles within this fraction of the
+/// minimum area, the one whose sides carry the most points (our choice: 0.1). A single view of a
+/// piece of furniture shows two faces: its footprint is an L whose hull is a right triangle, and
+/// the rectangle along the hypotenuse ties in area with the one along the faces; the faces are
+/// the object's axes (as the sim's ground-truth boxes, and Clio's, are).
+pub const SUPPORT_SLACK: f64 = 0.1;
+
+/// Direction of the enclosing rectangle (one side collinear with a hull edge, as in
+/// [`min_area_rectangle`]) that, among those with area `<= (1 + slack) * min`, has the most of
+/// `points` within 3 % of its larger side from one of its sides (ties: smaller area). At most
+/// 2048 points (a regular subsample) are counted.
+pub fn supported_rectangle(
+    hull: &[Point2<f64>],
+    points: &[Point2<f64>],
+    slack: f64,
+) -> nalgebra::Vector2<f64> {
+    let x = nalgebra::Vector2::x();
+    if hull.len() < 3 {
+        return min_area_rectangle(hull).0;
+    }
+    // (u, lo_u, hi_u, lo_v, hi_v, area) per hull edge
+    let mut rects = Vec::with_capacity(hull.len());
+    for i in 0..hull.len() {
+        let d = hull[(i + 1) % hull.len()] - hull[i];
+        let Some(u) = d.try_normalize(1e-300) else {
+            continue;
+        };
+        let v = nalgebra::Vector2::new(-u.y, u.x);
+        let (mut lu, mut hu, mut lv, mut hv) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
+        for p in hull {
+            let (a, b) = (u.dot(&p.coords), v.dot(&p.coords));
+            lu = lu.min(a);
+            hu = hu.max(a);
+            lv = lv.min(b);
+            hv = hv.max(b);
+        }
+        rects.push((u, lu, hu, lv, hv, (hu - lu) * (hv - lv)));
+    }
+    let Some(min) = rects.iter().map(|r| r.5).min_by(f64::total_cmp) else {
+        return x;
+    };
+    let step = points.len().div_ceil(2048).max(1);
+    let mut best: Option<(usize, f64, nalgebra::Vector2<f64>)> = None;
+    for &(u, lu, hu, lv, hv, area) in &rects {
+        if area > (1.0 + slack) * min {
+            continue;
+        }
+        let v = nalgebra::Vector2::new(-u.y, u.x);
+        let eps = 0.03 * (hu - lu).max(hv - lv);
+        let support = points
+            .iter()
+            .step_by(step)
+            .filter(|p| {
+                let (a, b) = (u.dot(&p.coords), v.dot(&p.coords));
+                (a - lu).abs().min((hu - a).abs()) <= eps
+                    || (b - lv).abs().min((hv - b).abs()) <= eps
+            })
+            .count();
+        let better = match best {
+            None => true,
+            Some((s, ar, _)) => support > s || (support == s && area < ar),
+        };
+        if better {
+            best = Some((support, area, u));
+        }
+    }
+    best.map_or(x, |b| b.2)
 }
 
 /// Minimum-area enclosing rectangle of a convex polygon (rotating calipers: one side is collinear

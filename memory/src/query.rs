@@ -23,10 +23,16 @@ pub struct QueryConfig {
     /// Candidates are walked while `score >= best - (1 - ratio) |best|` (our choice: 0.9, the same
     /// fraction Clio uses for precision; the paper states no value).
     pub min_score_ratio: f32,
-    /// Stop after this many consecutive segmented candidates without a usable mask (paper: stop
-    /// when the segmenter finds nothing; 2 tolerates one keyframe that the encoder over-ranks).
+    /// Patience of the walk: stop after this many consecutive segmenter calls without a usable
+    /// mask. Views that are near-duplicates of an empty one are skipped without a call (see
+    /// [`Self::empty_view_radius_m`]), so these are spatially distinct views. The paper stops
+    /// when the segmenter finds nothing; with a whole-image encoder, the best-ranked keyframes
+    /// of a small object often do not show it (they show what co-occurs with it: on the sim's
+    /// apartment the first keyframe showing a washer of the heart ranks 78th, a monitor 69th,
+    /// a kettle 25th), so one or two empty calls are no evidence of absence (our choice: 10).
     pub max_consecutive_empty: usize,
-    /// Hard cap on segmenter calls per query (our choice: 24).
+    /// Hard cap on segmenter calls per query (our choice: 40, with the patience above a query
+    /// for an absent concept costs 10 calls and a present one rarely more than 30).
     pub max_segmenter_calls: usize,
     /// Back-projection and outlier parameters.
     pub cloud: CloudParams,
@@ -34,9 +40,19 @@ pub struct QueryConfig {
     pub box_fit: BoxFit,
     /// World up (z-up, DESIGN.md "Conventions"), a candidate vertical for [`BoxFit::MinVolume`].
     pub up: Vector3<f64>,
-    /// Two detections are the same instance when `|A n B| / min(|A|, |B|)` of their boxes is at
-    /// least this (our choice: 0.25).
+    /// Without mask evidence (see [`Self::fuse_min_votes`]), a detection and an instance are the
+    /// same object when `|A n B| / min(|A|, |B|)` of their boxes is at least this (our choice:
+    /// 0.25).
     pub fuse_overlap: f64,
+    /// Mask evidence for fusion: the instance's points are projected into the new detection's
+    /// keyframe; a point landing in the detection's mask at or behind the observed depth votes
+    /// "same object", one landing outside the mask where the observed surface is not in front of
+    /// it votes "another object". With at least this many votes the votes decide (our choice: 8;
+    /// box overlap alone merges neighbouring small parts, e.g. the 5 cm washers of the sim's heart
+    /// 5.3 cm apart, and keeps the faces of a wardrobe seen from two sides apart).
+    pub fuse_min_votes: usize,
+    /// Fraction of "same object" votes needed to fuse (our choice: 0.5).
+    pub fuse_mask_agreement: f64,
     /// Frustum check: a box sample at camera depth `z` counts as seen when the keyframe's depth at
     /// its pixel is at least `z - margin`, `margin = half the largest extent + this` (metres).
     pub occlusion_tolerance: f64,
@@ -49,6 +65,13 @@ pub struct QueryConfig {
     pub empty_view_radius_m: f64,
     /// See [`Self::empty_view_radius_m`] (our choice: 20 degrees).
     pub empty_view_angle_deg: f64,
+    /// A candidate whose frustum sees a mapped instance is skipped (the paper's rule) only when
+    /// it looks at the instance within this angle of a direction the instance was already seen
+    /// from (camera centre to box centre); from a new side it goes to the segmenter, and its mask
+    /// fuses with the instance. One view shows one side: on the sim's apartment, boxes of
+    /// fridges, stoves and wardrobes seen once were a few centimetres deep instead of 0.6 to 1 m,
+    /// and their strict recall failed on that. 180 restores the paper's rule (our choice: 60).
+    pub revisit_angle_deg: f64,
 }
 
 impl Default for QueryConfig {
@@ -56,16 +79,19 @@ impl Default for QueryConfig {
         Self {
             mask_score_threshold: 0.5,
             min_score_ratio: 0.9,
-            max_consecutive_empty: 2,
-            max_segmenter_calls: 24,
+            max_consecutive_empty: 10,
+            max_segmenter_calls: 40,
             cloud: CloudParams::default(),
             box_fit: BoxFit::MinVolume,
             up: Vector3::z(),
             fuse_overlap: 0.25,
+            fuse_min_votes: 8,
+            fuse_mask_agreement: 0.5,
             occlusion_tolerance: 0.05,
             max_instance_points: 20_000,
             empty_view_radius_m: 0.5,
             empty_view_angle_deg: 20.0,
+            revisit_angle_deg: 60.0,
         }
     }
 }
@@ -130,8 +156,12 @@ impl QueryResult {
 pub struct QueryStats {
     /// Candidates above the similarity cutoff.
     pub candidates: usize,
-    /// Candidates skipped because they already see an object of this query.
+    /// Candidates skipped because they already see an object of this query (from a side it was
+    /// already seen from, see [`QueryConfig::revisit_angle_deg`]).
     pub skipped_seen: usize,
+    /// Candidates segmented although they see a mapped instance, because they see it from a new
+    /// side.
+    pub revisits: usize,
     /// Candidates skipped because their node has no transform yet.
     pub skipped_unposed: usize,
     /// Candidates skipped as near-duplicates of a view where the segmenter found nothing.
@@ -545,6 +575,7 @@ impl ObjectMemory {
             // depth is read only when some mapped instance falls in this frustum
             let mut depth: Option<FloatImage> = None;
             let mut seen = false;
+            let mut revisit = false;
             for i in &instances {
                 let tol = cfg.occlusion_tolerance;
                 if !frustum_sees(&i.bbox, &camera_from_world, &meta.intrinsics, None, tol) {
@@ -560,14 +591,18 @@ impl ObjectMemory {
                     depth.as_ref(),
                     tol,
                 ) {
-                    seen = true;
-                    break;
+                    if self.seen_from_this_side(i, this_view.map(|v| v.0))? {
+                        seen = true;
+                        break;
+                    }
+                    revisit = true;
                 }
             }
             if seen {
                 stats.skipped_seen += 1;
                 continue;
             }
+            stats.revisits += usize::from(revisit);
             let image = self.store.load_image(c)?;
             let masks = segmenter
                 .segment(prompt, &image)
@@ -621,7 +656,13 @@ impl ObjectMemory {
                     score: obs.similarity,
                     observations: vec![obs],
                 };
-                self.fuse(&mut instances, det)?;
+                let evidence = MaskEvidence {
+                    mask: &m.mask,
+                    depth: &depth,
+                    camera_from_world: &camera_from_world,
+                    intrinsics: &meta.intrinsics,
+                };
+                self.fuse(&mut instances, det, Some(&evidence))?;
             }
             stats.detections += found;
             if found == 0 {
@@ -637,29 +678,145 @@ impl ObjectMemory {
         Ok((QueryResult::Found(instances.into()), stats))
     }
 
-    /// Fuses `det` into the instance it overlaps most (if `>= fuse_overlap`), then keeps merging
-    /// while the grown instance overlaps another.
-    fn fuse(&self, instances: &mut Vec<ObjectInstance>, det: ObjectInstance) -> Result<()> {
-        let mut cur = det;
-        loop {
-            let mut best: Option<(usize, f64)> = None;
-            for (i, inst) in instances.iter().enumerate() {
-                let inter = inst.bbox.intersection_volume(&cur.bbox);
-                let denom = inst.bbox.volume().min(cur.bbox.volume());
-                let ov = if denom > 0.0 { inter / denom } else { 0.0 };
-                if ov >= self.config.fuse_overlap && best.is_none_or(|(_, b)| ov > b) {
-                    best = Some((i, ov));
-                }
-            }
-            let Some((i, _)) = best else {
-                instances.push(cur);
-                return Ok(());
-            };
-            let other = instances.swap_remove(i);
-            let mut obs = other.observations;
-            obs.extend(cur.observations);
-            cur = build_instance(&self.store, obs, &self.config)?;
+    /// Whether `inst` was already observed from within [`QueryConfig::revisit_angle_deg`] of the
+    /// direction from camera centre `centre` to its box centre (always true from 180 degrees up,
+    /// or when a direction is undefined).
+    fn seen_from_this_side(
+        &self,
+        inst: &ObjectInstance,
+        centre: Option<Point3<f64>>,
+    ) -> Result<bool> {
+        let cfg = &self.config;
+        let Some(c) = centre else { return Ok(true) };
+        if cfg.revisit_angle_deg >= 180.0 {
+            return Ok(true);
         }
+        let Some(dir) = (inst.bbox.center - c).try_normalize(1e-9) else {
+            return Ok(true);
+        };
+        let cos_max = cfg.revisit_angle_deg.to_radians().cos();
+        for o in &inst.observations {
+            let m = self.store.world_from_camera(o.keyframe)?;
+            let Some(co) = transform_point(&m, &Point3::origin()) else {
+                continue;
+            };
+            match (inst.bbox.center - co).try_normalize(1e-9) {
+                Some(d) if d.dot(&dir) < cos_max => {}
+                _ => return Ok(true),
+            }
+        }
+        Ok(false)
+    }
+
+    /// Fuses `det` (the observations of one keyframe's mask) with the instances that are the same
+    /// object, or adds it as a new instance.
+    ///
+    /// An instance that already holds an observation from one of `det`'s keyframes is never a
+    /// match: the segmenter cut them apart in that image (instance separation is the segmenter's,
+    /// so 45 touching washers stay 45 instances). For the others the mask evidence of `evidence`
+    /// decides when it has at least `fuse_min_votes` votes (see [`QueryConfig::fuse_min_votes`]),
+    /// else box overlap `|A n B| / min(|A|, |B|) >= fuse_overlap`. `det` is merged with every
+    /// match, strongest first, skipping a match that shares a keyframe with one already taken.
+    fn fuse(
+        &self,
+        instances: &mut Vec<ObjectInstance>,
+        det: ObjectInstance,
+        evidence: Option<&MaskEvidence<'_>>,
+    ) -> Result<()> {
+        let cfg = &self.config;
+        let det_kfs: Vec<KeyframeId> = det.keyframes().collect();
+        // (index, strength): mask decisions rank above box overlaps
+        let mut matches: Vec<(usize, f64)> = Vec::new();
+        for (i, inst) in instances.iter().enumerate() {
+            if inst.keyframes().any(|k| det_kfs.contains(&k)) {
+                continue;
+            }
+            if let Some((same, other)) =
+                evidence.and_then(|e| e.votes(inst, det.bbox.extents.amax(), cfg))
+                && same + other >= cfg.fuse_min_votes.max(1)
+            {
+                let agreement = same as f64 / (same + other) as f64;
+                if agreement >= cfg.fuse_mask_agreement {
+                    matches.push((i, 1.0 + agreement));
+                }
+                continue;
+            }
+            let inter = inst.bbox.intersection_volume(&det.bbox);
+            let denom = inst.bbox.volume().min(det.bbox.volume());
+            let ov = if denom > 0.0 { inter / denom } else { 0.0 };
+            if ov >= cfg.fuse_overlap {
+                matches.push((i, ov));
+            }
+        }
+        if matches.is_empty() {
+            instances.push(det);
+            return Ok(());
+        }
+        matches.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        let mut taken: Vec<usize> = Vec::new();
+        let mut taken_kfs: Vec<KeyframeId> = Vec::new();
+        for (i, _) in matches {
+            if instances[i].keyframes().any(|k| taken_kfs.contains(&k)) {
+                continue;
+            }
+            taken_kfs.extend(instances[i].keyframes());
+            taken.push(i);
+        }
+        taken.sort_unstable_by(|a, b| b.cmp(a));
+        let mut obs = Vec::new();
+        for i in taken {
+            obs.extend(instances.swap_remove(i).observations);
+        }
+        obs.extend(det.observations);
+        instances.push(build_instance(&self.store, obs, cfg)?);
+        Ok(())
+    }
+}
+
+/// A detection's mask with its keyframe's depth and camera, for the fusion votes.
+struct MaskEvidence<'a> {
+    mask: &'a crate::image::Mask,
+    depth: &'a FloatImage,
+    camera_from_world: &'a Matrix4<f64>,
+    intrinsics: &'a crate::image::Intrinsics,
+}
+
+/// Points of an instance projected per fusion test (regular subsample).
+const VOTE_POINTS: usize = 128;
+
+impl MaskEvidence<'_> {
+    /// `(same, other)` votes of `inst`'s points (subsampled to [`VOTE_POINTS`]): a point that
+    /// projects into the mask at depth `d - tol <= z <= d + size + tol` (the observed surface or
+    /// the object's hidden side, `size` = the detection's largest box extent) votes same; one
+    /// outside the mask where `d >= z - tol` (it would be visible and is not in the mask) votes
+    /// other; points in front of the mask's surface, far behind it or hidden behind other
+    /// surfaces do not vote. `tol = occlusion_tolerance + 3 % of z` (depth noise and pose drift).
+    /// `None` when no point lands in the image.
+    fn votes(&self, inst: &ObjectInstance, size: f64, cfg: &QueryConfig) -> Option<(usize, usize)> {
+        let w = self.intrinsics.width as usize;
+        let step = inst.points.len().div_ceil(VOTE_POINTS).max(1);
+        let (mut same, mut other, mut inside) = (0usize, 0usize, 0usize);
+        for p in inst.points.iter().step_by(step) {
+            let Some(pc) = transform_point(self.camera_from_world, p) else {
+                continue;
+            };
+            let Some((u, v)) = self.intrinsics.project_to_pixel(&pc.coords) else {
+                continue;
+            };
+            inside += 1;
+            let k = v as usize * w + u as usize;
+            let d = f64::from(self.depth.data[k]);
+            let tol = cfg.occlusion_tolerance + 0.03 * pc.z;
+            let known = d.is_finite() && d > 0.0;
+            if self.mask.data[k] {
+                if !known || (pc.z >= d - tol && pc.z <= d + size + tol) {
+                    same += 1;
+                }
+            } else if !known || d >= pc.z - tol {
+                other += 1;
+            }
+        }
+        (inside > 0).then_some((same, other))
     }
 }
 

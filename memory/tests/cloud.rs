@@ -211,3 +211,43 @@ fn filters_on_raw_clouds() {
     assert!(keep[..400].iter().all(|&k| k) && keep[401..].iter().all(|&k| !k));
     let _ = Vector3::<f64>::zeros();
 }
+
+#[test]
+fn small_masks_are_eroded_less() {
+    // a 7 x 7 px part (what a 5 cm washer covers at 0.7 m with f = 100): a 2 px erosion leaves
+    // 9 pixels, below min_points; the rule falls back to 1 px (25 pixels, 51 % of the mask)
+    let depth = FloatImage::new(64, 48, vec![2.0; 64 * 48]).unwrap();
+    let mut small = Mask::new(64, 48, vec![false; 64 * 48]).unwrap();
+    for v in 20..27 {
+        for u in 30..37 {
+            small.data[v * 64 + u] = true;
+        }
+    }
+    let k = intr(PixelCentre::Integer);
+    let run = |m: &Mask, p: &CloudParams| {
+        backproject_mask(m, &depth, None, 0.0, &k, &Matrix4::identity(), p)
+            .unwrap()
+            .world
+            .len()
+    };
+    let p = CloudParams::default();
+    assert_eq!((p.erode_radius, p.min_points), (2, 10));
+    assert_eq!(run(&small, &p), 25);
+    // the fixed 2 px erosion (keep fraction 0, min_points 1) leaves the 3 x 3 core
+    let fixed = CloudParams {
+        erode_min_keep: 0.0,
+        min_points: 1,
+        ..p
+    };
+    assert_eq!(run(&small, &fixed), 9);
+    // a mask too small for any erosion is used whole
+    let mut tiny = Mask::new(64, 48, vec![false; 64 * 48]).unwrap();
+    for v in 20..24 {
+        for u in 30..34 {
+            tiny.data[v * 64 + u] = true;
+        }
+    }
+    assert_eq!(run(&tiny, &p), 16);
+    // a large mask keeps the full 2 px erosion
+    assert_eq!(run(&full_mask(), &p), (54 - 10 - 4) * (38 - 10 - 4));
+}

@@ -4,7 +4,9 @@
 
 mod common;
 
-use memory::obb::{BoxFit, OrientedBox, convex_hull_2d, min_area_rectangle};
+use memory::obb::{
+    BoxFit, OrientedBox, SUPPORT_SLACK, convex_hull_2d, min_area_rectangle, supported_rectangle,
+};
 use nalgebra::{Point2, Point3, Rotation3, Unit, Vector3};
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
@@ -240,4 +242,38 @@ fn regression_nearly_coincident_faces_count_once() {
             "angle {angle}: {iou} vs {expect}"
         );
     }
+}
+
+#[test]
+fn l_shaped_views_get_face_aligned_boxes() {
+    // one view of a 1.0 x 0.6 x 2.0 m wardrobe turned by 0.3 rad: its front and side faces, an L
+    // in the footprint whose hull is a right triangle; the rectangle along the hypotenuse has
+    // the same area as the face-aligned one, and the sides carry the points only for the latter
+    let yaw = 0.3f64;
+    let (c, s) = (yaw.cos(), yaw.sin());
+    let mut pts = Vec::new();
+    for i in 0..=40 {
+        for k in 0..=20 {
+            let z = 2.0 * f64::from(k) / 20.0;
+            let a = f64::from(i) / 40.0;
+            for (x, y) in [(a, 0.0), (1.0, 0.6 * a)] {
+                pts.push(Point3::new(c * x - s * y, s * x + c * y, z));
+            }
+        }
+    }
+    let p2: Vec<Point2<f64>> = pts.iter().map(|p| Point2::new(p.x, p.y)).collect();
+    let hull = convex_hull_2d(p2.clone());
+    let u = supported_rectangle(&hull, &p2, SUPPORT_SLACK);
+    let along_face = (u.x * c + u.y * s).abs().max((-u.x * s + u.y * c).abs());
+    assert!(along_face > 1.0 - 1e-9, "direction {u:?}");
+    let b = OrientedBox::fit(&pts, BoxFit::MinVolume, &Vector3::z()).unwrap();
+    let truth = OrientedBox {
+        center: Point3::new(c * 0.5 - s * 0.3, s * 0.5 + c * 0.3, 1.0),
+        rotation: *nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).matrix(),
+        extents: Vector3::new(1.0, 0.6, 2.0),
+    };
+    assert!(b.iou(&truth) > 0.999, "IoU {}", b.iou(&truth));
+    // without slack the calipers may take either of the tied rectangles
+    let (_, area) = min_area_rectangle(&hull);
+    assert!((area - 0.6).abs() < 1e-9);
 }

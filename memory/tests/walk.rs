@@ -1,0 +1,249 @@
+//! The candidate walk and instance formation on small worlds with known truth (tests/common):
+//! patience over spatially distinct empty views, touching parts kept apart, a second side of an
+//! object fused into it (revisits), and occluded objects not fused through the mask votes.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use common::{MockImage, MockSegmenter, TestWorld, WorldBox, intrinsics, look_at};
+use memory::cloud::CloudParams;
+use memory::metrics::clio_quirk_contains;
+use memory::store::{KeyframeStore, NewKeyframe};
+use memory::{ObjectMemory, OrientedBox, QueryConfig, QueryResult};
+use nalgebra::{Matrix4, Point3};
+
+const DIM: usize = 32;
+
+fn b(class: &'static str, min: [f64; 3], max: [f64; 3]) -> WorldBox {
+    WorldBox {
+        class,
+        min: Point3::from(min),
+        max: Point3::from(max),
+    }
+}
+
+fn gt_box(b: &WorldBox) -> OrientedBox {
+    OrientedBox::axis_aligned(
+        Point3::from((b.min.coords + b.max.coords) / 2.0),
+        b.max - b.min,
+    )
+}
+
+/// A store holding one keyframe per `(eye, target)` view (node = keyframe id, posed), with depth
+/// multiplied by `1 + noise * r`, `r` a deterministic pseudo-random number in [-1, 1].
+fn memory_of(
+    dir: &std::path::Path,
+    w: &TestWorld,
+    views: &[([f64; 3], [f64; 3])],
+    noise: f32,
+    cfg: QueryConfig,
+) -> ObjectMemory {
+    let k = intrinsics(240, 180);
+    let mut store = KeyframeStore::create(dir, DIM).unwrap();
+    store.set_durable(false);
+    let mut mem = ObjectMemory::new(store, cfg);
+    let enc = MockImage { dim: DIM, world: w };
+    let mut nodes = Vec::new();
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    for (i, (eye, target)) in views.iter().enumerate() {
+        let pose = look_at(Point3::from(*eye), Point3::from(*target));
+        let mut f = w.render(&pose, &k);
+        for d in f.depth.data.iter_mut() {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let r = (state >> 11) as f32 / (1u64 << 53) as f32 * 2.0 - 1.0;
+            *d *= 1.0 + noise * r;
+        }
+        let kf = NewKeyframe {
+            image: f.image,
+            depth: f.depth,
+            confidence: None,
+            intrinsics: k,
+            node: i as u64,
+            node_from_camera: Matrix4::identity(),
+            confidence_threshold: None,
+            embedding: vec![],
+        };
+        mem.insert_keyframe(kf, &enc).unwrap();
+        nodes.push((i as u64, pose));
+    }
+    mem.set_world_from_nodes(&nodes).unwrap();
+    mem
+}
+
+fn seg(w: &TestWorld) -> MockSegmenter<'_> {
+    MockSegmenter {
+        world: w,
+        min_pixels: 20,
+        calls: Default::default(),
+    }
+}
+
+#[test]
+fn patience_reaches_a_low_ranked_view_and_absence_costs_the_patience() {
+    // a mug on a stand seen only from the last view; five spatially distinct views of a sofa
+    // (1 m apart) rank above it, as the encoder ranks what co-occurs with a small object
+    let w = TestWorld {
+        boxes: vec![
+            b("sofa", [-1.0, 3.0, 0.0], [1.2, 3.9, 0.8]),
+            b("mug", [4.0, 0.0, 0.7], [4.1, 0.1, 0.8]),
+            b("stand", [3.8, -0.2, 0.0], [4.3, 0.3, 0.7]),
+        ],
+    };
+    let mut views: Vec<([f64; 3], [f64; 3])> = (0..5)
+        .map(|i| ([-2.0 + f64::from(i), 0.5, 1.4], [0.1, 3.4, 0.4]))
+        .collect();
+    views.push(([4.05, -0.9, 1.2], [4.05, 0.05, 0.75]));
+    let cands: Vec<(u32, f32)> = (0..6).map(|i| (i, 0.9 - 0.01 * i as f32)).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let base = QueryConfig {
+        cloud: CloudParams {
+            erode_radius: 0,
+            ..CloudParams::default()
+        },
+        ..QueryConfig::default()
+    };
+    // the earlier rule (two empty calls end the walk) gives up before the mug
+    let impatient = QueryConfig {
+        max_consecutive_empty: 2,
+        ..base
+    };
+    let mem = memory_of(dir.path(), &w, &views, 0.0, impatient);
+    let s = seg(&w);
+    let (r, stats) = mem.resolve("mug", &cands, &s).unwrap();
+    assert_eq!(r, QueryResult::NotPresent, "{stats:?}");
+    assert_eq!(stats.segmenter_calls, 2);
+    // the default patience walks the five distinct empty views and finds it
+    let mem = ObjectMemory::new(mem.into_store(), base);
+    let (r, stats) = mem.resolve("mug", &cands, &s).unwrap();
+    let found = r.instances();
+    assert_eq!(found.len(), 1, "{stats:?}");
+    assert_eq!(stats.segmenter_calls, 6);
+    let g = gt_box(&w.boxes[1]);
+    assert!(clio_quirk_contains(&found[0].bbox, &g.center));
+    assert!(clio_quirk_contains(&g, &found[0].bbox.center));
+    // an absent concept costs at most the patience (10 distinct views here would; 6 exist)
+    let before = s.calls.get();
+    let (r, _) = mem.resolve("piano", &cands, &s).unwrap();
+    assert_eq!(r, QueryResult::NotPresent);
+    assert_eq!(s.calls.get() - before, 6);
+    let d = QueryConfig::default();
+    assert_eq!(d.max_consecutive_empty, 10);
+    assert!(d.max_segmenter_calls >= 4 * d.max_consecutive_empty);
+}
+
+#[test]
+fn touching_parts_stay_separate_instances_across_views() {
+    // six 5 cm washers 5.5 cm apart on a wall (0.5 cm gaps), seen from two sides 70 degrees
+    // apart, with 1 % depth noise: their boxes overlap their neighbours', the masks do not
+    let mut boxes = vec![b("wall", [-0.5, 0.05, 0.0], [0.8, 0.15, 2.0])];
+    for i in 0..6 {
+        let x = 0.055 * f64::from(i);
+        boxes.push(b("washer", [x, 0.03, 1.0], [x + 0.05, 0.05, 1.05]));
+    }
+    let w = TestWorld { boxes };
+    let views = [
+        ([0.15, -1.0, 1.1], [0.15, 0.0, 1.02]),
+        ([-0.75, -0.35, 1.1], [0.15, 0.0, 1.02]),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = QueryConfig {
+        cloud: CloudParams {
+            erode_radius: 0,
+            ..CloudParams::default()
+        },
+        ..QueryConfig::default()
+    };
+    let mem = memory_of(dir.path(), &w, &views, 0.01, cfg);
+    let s = seg(&w);
+    let (r, stats) = mem.resolve("washer", &[(0, 0.9), (1, 0.8)], &s).unwrap();
+    let found = r.instances();
+    assert_eq!(found.len(), 6, "{stats:?}");
+    // the second view (a new side) was segmented and each of its masks joined its own washer
+    assert_eq!(stats.revisits, 1, "{stats:?}");
+    assert_eq!(stats.segmenter_calls, 2);
+    let two_views = found.iter().filter(|f| f.observations.len() == 2).count();
+    assert!(two_views >= 5, "{two_views} washers fused over both views");
+    for g in w.boxes.iter().filter(|b| b.class == "washer") {
+        let gb = gt_box(g);
+        let n = found
+            .iter()
+            .filter(|f| clio_quirk_contains(&f.bbox, &gb.center))
+            .count();
+        assert!(n >= 1, "washer at {:?} found", g.min);
+        let best = found.iter().map(|f| f.bbox.iou(&gb)).fold(0.0, f64::max);
+        assert!(best > 0.2, "washer at {:?}: IoU {best}", g.min);
+    }
+}
+
+#[test]
+fn a_second_side_of_an_object_completes_its_box() {
+    // a wardrobe seen from the front and then from its side: the paper's frustum rule skips the
+    // side view (the front face already maps there) and the box stays one face deep
+    let wardrobe = b("wardrobe", [0.0, 0.0, 0.0], [1.0, 0.6, 2.0]);
+    let w = TestWorld {
+        boxes: vec![wardrobe.clone()],
+    };
+    let views = [
+        ([0.5, -4.0, 1.6], [0.5, 0.3, 1.0]),
+        ([4.6, 0.3, 1.6], [0.5, 0.3, 1.0]),
+    ];
+    let cands = [(0u32, 0.9f32), (1, 0.85)];
+    let g = gt_box(&wardrobe);
+    let dir = tempfile::tempdir().unwrap();
+    let paper = QueryConfig {
+        revisit_angle_deg: 180.0,
+        ..QueryConfig::default()
+    };
+    let mem = memory_of(dir.path(), &w, &views, 0.005, paper);
+    let s = seg(&w);
+    let (r, stats) = mem.resolve("wardrobe", &cands, &s).unwrap();
+    assert_eq!(stats.skipped_seen, 1, "{stats:?}");
+    let one_side = r.instances()[0].bbox.iou(&g);
+    let mem = ObjectMemory::new(mem.into_store(), QueryConfig::default());
+    let (r, stats) = mem.resolve("wardrobe", &cands, &s).unwrap();
+    assert_eq!(r.instances().len(), 1, "{stats:?}");
+    assert_eq!(stats.revisits, 1);
+    let inst = &r.instances()[0];
+    assert_eq!(inst.observations.len(), 2);
+    let both = inst.bbox.iou(&g);
+    eprintln!("wardrobe IoU: one side {one_side:.3}, two sides {both:.3}");
+    assert!(one_side < 0.35, "{one_side}");
+    assert!(both > 0.7, "{both}");
+    assert!(
+        clio_quirk_contains(&inst.bbox, &g.center) && clio_quirk_contains(&g, &inst.bbox.center)
+    );
+}
+
+#[test]
+fn an_object_hidden_behind_another_is_not_fused_into_it() {
+    // chair A far behind chair B on the line of sight of the second view: A's points project
+    // into B's mask, far behind B's surface: no vote, no box overlap, two chairs
+    let a = b("chair", [0.0, 3.0, 0.0], [0.45, 3.45, 0.9]);
+    let bb = b("chair", [0.0, 0.0, 0.0], [0.45, 0.45, 0.9]);
+    let w = TestWorld {
+        boxes: vec![a.clone(), bb.clone()],
+    };
+    let views = [
+        ([2.5, 3.2, 1.3], [0.2, 3.2, 0.45]),
+        ([0.22, -1.5, 1.0], [0.22, 0.2, 0.45]),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let mem = memory_of(dir.path(), &w, &views, 0.005, QueryConfig::default());
+    let s = seg(&w);
+    let (r, stats) = mem.resolve("chair", &[(0, 0.9), (1, 0.85)], &s).unwrap();
+    let found = r.instances();
+    assert_eq!(found.len(), 2, "{stats:?}");
+    // one instance in each chair (the near one is seen from one side only: a thin box)
+    for g in [&a, &bb] {
+        let gb = gt_box(g);
+        let n = found
+            .iter()
+            .filter(|f| clio_quirk_contains(&gb, &f.bbox.center))
+            .count();
+        assert_eq!(n, 1, "chair at {:?}", g.min);
+    }
+    // the far chair's top, visible above the near one in the second view, joined the far chair
+    assert!(found.iter().any(|f| f.observations.len() == 2));
+}
