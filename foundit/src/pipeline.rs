@@ -445,12 +445,18 @@ fn key(submap: usize) -> Key<SL4> {
 /// a submap has 17 x 152k confidences).
 pub fn percentile(values: impl Iterator<Item = f32>, p: f64) -> Option<f32> {
     let mut v: Vec<f32> = values.filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
+    percentile_in_place(&mut v, p)
+}
+
+/// [`percentile`] of finite `values`, reordering them (a selection, O(n)); repeated calls on the
+/// same slice stay correct, since a selection keeps the multiset.
+pub fn percentile_in_place(values: &mut [f32], p: f64) -> Option<f32> {
+    if values.is_empty() {
         return None;
     }
-    let last = v.len() - 1;
+    let last = values.len() - 1;
     let k = (((p.clamp(0.0, 100.0) / 100.0) * last as f64).round() as usize).min(last);
-    let (_, x, _) = v.select_nth_unstable_by(k, f32::total_cmp);
+    let (_, x, _) = values.select_nth_unstable_by(k, f32::total_cmp);
     Some(*x)
 }
 
@@ -820,36 +826,50 @@ impl Mapper {
         let s = self.submaps.len();
         let t0 = Instant::now();
         // 1. Confident points in the submap frame.
-        let thr = percentile(
-            input
-                .keyframes
-                .iter()
-                .flat_map(|k| k.confidence.iter().copied()),
-            self.config.submap.confidence_percentile,
-        )
-        .unwrap_or(f32::NEG_INFINITY);
-        let object_thr = percentile(
-            input
-                .keyframes
-                .iter()
-                .flat_map(|k| k.confidence.iter().copied()),
-            self.config.submap.object_confidence_percentile,
-        )
-        .unwrap_or(f32::NEG_INFINITY);
+        for kf in &input.keyframes {
+            let n = kf.intrinsics.width as usize * kf.intrinsics.height as usize;
+            if kf.depth.len() != n || kf.confidence.len() != n || kf.ground.len() != n {
+                return Err(PipelineError::Input(format!(
+                    "keyframe {} has depth/confidence/ground of {}/{}/{} pixels, expected {n}",
+                    kf.frame_index,
+                    kf.depth.len(),
+                    kf.confidence.len(),
+                    kf.ground.len(),
+                )));
+            }
+        }
+        // Confidence thresholds: percentiles of the finite confidences on the point grid (every
+        // `point_stride`-th pixel in both directions), the pixels that make the submap's points.
+        // For the object threshold, which applies to every pixel, the grid is a uniform sample of
+        // 1 / stride^2 of them: with n grid values the rank error of a percentile estimate is about
+        // sqrt(p (1 - p) / n) (under 0.1 % of the rank for the 16 x 130 x 74 grid of a submap).
+        let stride = self.config.submap.point_stride.max(1);
+        let mut grid: Vec<f32> = Vec::new();
+        for kf in &input.keyframes {
+            let (w, h) = (kf.intrinsics.width as usize, kf.intrinsics.height as usize);
+            for v in (0..h).step_by(stride) {
+                grid.extend(
+                    kf.confidence[v * w..(v + 1) * w]
+                        .iter()
+                        .step_by(stride)
+                        .copied()
+                        .filter(|c| c.is_finite()),
+                );
+            }
+        }
+        let max_conf = grid.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let thr = percentile_in_place(&mut grid, self.config.submap.confidence_percentile)
+            .unwrap_or(f32::NEG_INFINITY);
+        let object_thr =
+            percentile_in_place(&mut grid, self.config.submap.object_confidence_percentile)
+                .unwrap_or(f32::NEG_INFINITY);
         // A confidence without spread (posed RGB-D: 1 where depth is valid) keeps every pixel
         // rather than none.
-        let max_conf = input
-            .keyframes
-            .iter()
-            .flat_map(|k| k.confidence.iter().copied())
-            .filter(|c| c.is_finite())
-            .fold(f32::NEG_INFINITY, f32::max);
         let thr = if thr >= max_conf {
             f32::NEG_INFINITY
         } else {
             thr
         };
-        let stride = self.config.submap.point_stride.max(1);
         let mut ground: Vec<GroundPoint> = Vec::new();
         let mut other: Vec<Point3<f64>> = Vec::new();
         let mut first = FrameSamples::default();
@@ -858,16 +878,6 @@ impl Mapper {
         for (i, kf) in input.keyframes.iter().enumerate() {
             let k = &kf.intrinsics;
             let (w, h) = (k.width as usize, k.height as usize);
-            if kf.depth.len() != w * h || kf.confidence.len() != w * h || kf.ground.len() != w * h {
-                return Err(PipelineError::Input(format!(
-                    "keyframe {} has depth/confidence/ground of {}/{}/{} pixels, expected {}",
-                    kf.frame_index,
-                    kf.depth.len(),
-                    kf.confidence.len(),
-                    kf.ground.len(),
-                    w * h
-                )));
-            }
             // The memory id this keyframe will get (the overlap frame keeps its earlier one).
             let kf_id = if i == 0 && input.shares_first {
                 self.keyframes.last().map(|r| r.memory_id).unwrap_or(0)
