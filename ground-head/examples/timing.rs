@@ -1,7 +1,12 @@
 //! Times the targets: inference of 17 frames (37x21 tokens, C = 2048) and training epochs on 300
 //! cached samples at C = 2048 (planted signal: channel 0 = patch ground fraction, the rest noise).
 //!
-//! `cargo run --release -p ground-head --example timing -- [EPOCHS]`
+//! `cargo run --release -p ground-head --example timing -- [EPOCHS | default]`
+//!
+//! `EPOCHS` (default 2) runs exactly that many epochs (patience = EPOCHS); `default` trains with
+//! [`TrainConfig::default`] (30 epochs at most, early stopping with patience 5: what the layer probe
+//! runs per layer) and reports the wall time of the whole training, the epochs run and the load
+//! average (`/proc/loadavg`) before and after.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::time::Instant;
@@ -10,10 +15,14 @@ use candle_core::{Device, Tensor};
 use ground_head::{GroundHead, GroundMask, HeadConfig, Sample, TrainConfig, train};
 
 fn main() {
-    let epochs: usize = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(2);
+    let arg = std::env::args().nth(1);
+    let full = arg.as_deref() == Some("default");
+    let epochs: usize = arg.and_then(|s| s.parse().ok()).unwrap_or(2);
+    let load = || {
+        std::fs::read_to_string("/proc/loadavg")
+            .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+            .unwrap_or_else(|_| "?".into())
+    };
     let config = HeadConfig::default();
     let head = GroundHead::new(config.clone(), 0).unwrap();
     let tokens = Tensor::randn(
@@ -69,13 +78,34 @@ fn main() {
         })
         .collect();
     let (train_set, val_set) = samples.split_at(300);
-    let tc = TrainConfig {
-        epochs,
-        patience: epochs,
-        progress: true,
-        ..TrainConfig::default()
+    let tc = if full {
+        TrainConfig::default()
+    } else {
+        TrainConfig {
+            epochs,
+            patience: epochs,
+            progress: true,
+            ..TrainConfig::default()
+        }
     };
+    let load_before = load();
     let out = train(&config, train_set, val_set, &tc).unwrap();
+    if full {
+        println!(
+            "training 300 samples C=2048, TrainConfig::default (max {} epochs, patience {}): {} epochs (best {}, stopped early: {}) in {:.1} s = {:.2} min ({:.1} s/epoch incl. validation on 30), val IoU {:.4}; load average before {load_before}, after {}",
+            tc.epochs,
+            tc.patience,
+            out.history.len(),
+            out.best_epoch,
+            out.stopped_early,
+            out.seconds,
+            out.seconds / 60.0,
+            out.seconds / out.history.len() as f64,
+            out.best_val_iou,
+            load()
+        );
+        return;
+    }
     println!(
         "training 300 samples C=2048: {} epochs in {:.1} s ({:.1} s/epoch incl. validation on 30), val IoU {:.4}",
         out.history.len(),

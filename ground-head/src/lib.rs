@@ -2,6 +2,7 @@
 
 mod config;
 mod error;
+mod grad;
 mod infer;
 mod model;
 mod train;

@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -212,22 +211,159 @@ fn check_sample(config: &HeadConfig, s: &Sample) -> Result<()> {
     Ok(())
 }
 
-/// Copies the tokens of one frame into `out`, mirrored left-right on the patch grid if `flip`.
-fn push_tokens(config: &HeadConfig, tokens: &[f32], flip: bool, out: &mut Vec<f32>) {
+/// Appends the `gh x gw x ch` patch-grid rows of `z` to `out`, mirrored left-right if `flip` (an
+/// involution: the same call undoes it).
+fn push_grid(z: &[f32], gh: usize, gw: usize, ch: usize, flip: bool, out: &mut Vec<f32>) {
     if !flip {
-        out.extend_from_slice(tokens);
+        out.extend_from_slice(z);
         return;
     }
-    let c = config.in_channels;
-    let (gh, gw) = (config.grid_height(), config.grid_width());
-    let sp = config.special_tokens * c;
-    out.extend_from_slice(&tokens[..sp]);
     for y in 0..gh {
         for x in (0..gw).rev() {
-            let o = sp + (y * gw + x) * c;
-            out.extend_from_slice(&tokens[o..o + c]);
+            let o = (y * gw + x) * ch;
+            out.extend_from_slice(&z[o..o + ch]);
         }
     }
+}
+
+/// AdamW (decoupled weight decay; candle-nn's update rule and default betas / epsilon) on the
+/// head's parameters, as flat vectors.
+struct AdamW {
+    lr: f64,
+    weight_decay: f64,
+    m: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
+    t: i32,
+}
+
+impl AdamW {
+    const BETA1: f64 = 0.9;
+    const BETA2: f64 = 0.999;
+    const EPS: f64 = 1e-8;
+
+    fn new(head: &GroundHead, lr: f64, weight_decay: f64) -> Self {
+        let zeros: Vec<Vec<f32>> = head
+            .vars()
+            .iter()
+            .map(|v| vec![0.0; v.elem_count()])
+            .collect();
+        Self {
+            lr,
+            weight_decay,
+            m: zeros.clone(),
+            v: zeros,
+            t: 0,
+        }
+    }
+
+    /// `m = b1 m + (1 - b1) g`, `v = b2 v + (1 - b2) g^2`,
+    /// `theta = theta (1 - lr wd) - lr m_hat / (sqrt(v_hat) + eps)` (bias-corrected moments).
+    fn step(&mut self, head: &GroundHead, params: Vec<Vec<f32>>, grads: &[Vec<f32>]) -> Result<()> {
+        self.t += 1;
+        let (b1, b2) = (Self::BETA1 as f32, Self::BETA2 as f32);
+        let scale_m = (1.0 / (1.0 - Self::BETA1.powi(self.t))) as f32;
+        let scale_v = (1.0 / (1.0 - Self::BETA2.powi(self.t))) as f32;
+        let decay = (1.0 - self.lr * self.weight_decay) as f32;
+        let (lr, eps) = (self.lr as f32, Self::EPS as f32);
+        for (k, (var, mut theta)) in head.vars().iter().zip(params).enumerate() {
+            let (m, v, g) = (&mut self.m[k], &mut self.v[k], &grads[k]);
+            for (((th, m), v), &g) in theta.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+                *m = *m * b1 + g * (1.0 - b1);
+                *v = *v * b2 + g * g * (1.0 - b2);
+                let (mh, vh) = (*m * scale_m, *v * scale_v);
+                *th = *th * decay - mh / (vh.sqrt() + eps) * lr;
+            }
+            var.set(&Tensor::from_vec(theta, var.shape(), &Device::Cpu)?)?;
+        }
+        Ok(())
+    }
+}
+
+/// One AdamW step on a batch of `(sample, flip)` frames; returns the batch loss.
+///
+/// The projection `z = T W_p` is computed here, frame by frame, from the cached tokens (no copy of
+/// the batch into one tensor; candle's GEMM). Since the projection acts on each patch alone,
+/// flipping a frame's patch grid commutes with it: the flip is applied to `z` (h0 channels) instead
+/// of the tokens (C channels). The rest of the network, forward and backward, is
+/// [`crate::grad::loss_and_gradients`]; the gradient of `W_p` is `sum_frames T_f^T dz_f` (`dz_f`
+/// un-flipped), one more GEMM per frame. (candle's autodiff of `T W_p` would also form the gradient
+/// of the tokens, `[B hw, C]`, which nothing uses and which costs as much again.)
+fn train_step(
+    head: &GroundHead,
+    opt: &mut AdamW,
+    samples: &[Sample],
+    targets: &[Vec<f32>],
+    batch: &[(usize, bool)],
+    tc: &TrainConfig,
+) -> Result<f64> {
+    let (loss, params, grads) = batch_gradients(head, samples, targets, batch, tc)?;
+    opt.step(head, params, &grads)?;
+    Ok(loss)
+}
+
+/// Flat parameter (or gradient) vectors in [`crate::param_specs`] order.
+type Params = Vec<Vec<f32>>;
+
+/// The loss of a batch, the parameters (flat, [`crate::param_specs`] order) and their gradients
+/// (see [`train_step`]).
+fn batch_gradients(
+    head: &GroundHead,
+    samples: &[Sample],
+    targets: &[Vec<f32>],
+    batch: &[(usize, bool)],
+    tc: &TrainConfig,
+) -> Result<(f64, Params, Params)> {
+    let config = head.config();
+    let (gh, gw, c, h0) = (
+        config.grid_height(),
+        config.grid_width(),
+        config.in_channels,
+        config.hidden[0],
+    );
+    let (oh, ow) = (config.output_height(), config.output_width());
+    let hw = gh * gw;
+    let sp = config.special_tokens * c;
+    let w = head.vars()[0].as_tensor().detach();
+    let n = batch.len();
+    let mut frames = Vec::with_capacity(n);
+    let mut z = Vec::with_capacity(n * hw * h0);
+    let mut tgt = Vec::with_capacity(n * oh * ow);
+    for &(i, flip) in batch {
+        let t = Tensor::from_slice(&samples[i].tokens[sp..sp + hw * c], (hw, c), &Device::Cpu)?;
+        let zi = t.matmul(&w)?.flatten_all()?.to_vec1::<f32>()?;
+        push_grid(&zi, gh, gw, h0, flip, &mut z);
+        push_target(&targets[i], oh, ow, flip, &mut tgt);
+        frames.push(t);
+    }
+    let params = head.weights()?;
+    let mut g = crate::grad::loss_and_gradients(
+        config,
+        &params,
+        &z,
+        n,
+        &tgt,
+        tc.bce_weight,
+        tc.dice_weight,
+    );
+    let mut dw = vec![0.0f32; c * h0];
+    for (k, (t, &(_, flip))) in frames.iter().zip(batch).enumerate() {
+        let mut gk = Vec::with_capacity(hw * h0);
+        push_grid(
+            &g.dz[k * hw * h0..(k + 1) * hw * h0],
+            gh,
+            gw,
+            h0,
+            flip,
+            &mut gk,
+        );
+        let gk = Tensor::from_vec(gk, (hw, h0), &Device::Cpu)?;
+        let d = t.t()?.matmul(&gk)?.flatten_all()?.to_vec1::<f32>()?;
+        for (s, v) in dw.iter_mut().zip(d) {
+            *s += v;
+        }
+    }
+    g.params[0] = dw;
+    Ok((g.loss, params, g.params))
 }
 
 fn push_target(target: &[f32], oh: usize, ow: usize, flip: bool, out: &mut Vec<f32>) {
@@ -316,14 +452,7 @@ pub fn train(
     }
     let start = Instant::now();
     let head = GroundHead::new(config.clone(), tc.seed)?;
-    let mut opt = AdamW::new(
-        head.vars().to_vec(),
-        ParamsAdamW {
-            lr: tc.learning_rate,
-            weight_decay: tc.weight_decay,
-            ..Default::default()
-        },
-    )?;
+    let mut opt = AdamW::new(&head, tc.learning_rate, tc.weight_decay);
     let mut rng = ChaCha8Rng::seed_from_u64(tc.seed ^ 0x9e37_79b9_7f4a_7c15);
     let (oh, ow) = (config.output_height(), config.output_width());
     let targets: Vec<Vec<f32>> = train_set
@@ -347,24 +476,12 @@ pub fn train(
         }
         let mut loss_sum = 0.0;
         for batch in order.chunks(bs) {
-            let mut tok = Vec::with_capacity(batch.len() * config.frame_len());
-            let mut tgt = Vec::with_capacity(batch.len() * oh * ow);
-            for &i in batch {
-                let flip = rng.random_bool(tc.flip_probability.clamp(0.0, 1.0));
-                push_tokens(config, &train_set[i].tokens, flip, &mut tok);
-                push_target(&targets[i], oh, ow, flip, &mut tgt);
-            }
-            let n = batch.len();
-            let tok = Tensor::from_vec(
-                tok,
-                (n, config.tokens_per_frame(), config.in_channels),
-                &Device::Cpu,
-            )?;
-            let tgt = Tensor::from_vec(tgt, (n, 1, oh, ow), &Device::Cpu)?;
-            let logits = head.forward(&tok)?;
-            let l = loss(&logits, &tgt, tc.bce_weight, tc.dice_weight)?;
-            opt.backward_step(&l)?;
-            loss_sum += f64::from(l.to_scalar::<f32>()?) * n as f64;
+            let frames: Vec<(usize, bool)> = batch
+                .iter()
+                .map(|&i| (i, rng.random_bool(tc.flip_probability.clamp(0.0, 1.0))))
+                .collect();
+            let l = train_step(&head, &mut opt, train_set, &targets, &frames, tc)?;
+            loss_sum += l * batch.len() as f64;
             bar.inc(1);
         }
         let train_loss = loss_sum / train_set.len() as f64;
@@ -425,4 +542,165 @@ pub fn train(
 /// A deep copy of the head's weights (the optimiser keeps updating the original).
 fn snapshot(head: &GroundHead) -> Result<GroundHead> {
     GroundHead::from_bytes(&head.to_bytes()?)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+
+    use super::*;
+    use crate::config::UpsampleMode;
+
+    /// The hand-written gradients of a batch (with flipped frames) equal candle's autodiff of
+    /// [`GroundHead::forward`] + [`loss`] on the same (flipped) frames.
+    #[test]
+    fn batch_gradients_match_candle_autodiff() {
+        for (hidden, mode) in [
+            (vec![6, 5, 4], UpsampleMode::Bilinear),
+            (vec![6, 5, 4], UpsampleMode::Nearest),
+            (vec![5, 3], UpsampleMode::Bilinear),
+            (vec![4], UpsampleMode::Bilinear),
+        ] {
+            let config = HeadConfig {
+                in_channels: 12,
+                image_height: 56,
+                image_width: 70,
+                patch_size: 14,
+                special_tokens: 2,
+                hidden: hidden.clone(),
+                upsample: mode,
+            };
+            let head = GroundHead::new(config.clone(), 3).unwrap();
+            let mut state = 7u64;
+            let mut rnd = move || {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((state >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+            };
+            let samples: Vec<Sample> = (0..3)
+                .map(|k| Sample {
+                    tokens: (0..config.frame_len()).map(|_| 2.0 * rnd()).collect(),
+                    mask: GroundMask::new(
+                        56,
+                        70,
+                        (0..56 * 70)
+                            .map(|i| (i / 70 + k * 7) % 5 < 2 || i % 70 > 50)
+                            .collect(),
+                    )
+                    .unwrap(),
+                })
+                .collect();
+            let (oh, ow) = (config.output_height(), config.output_width());
+            let targets: Vec<Vec<f32>> =
+                samples.iter().map(|s| s.mask.downsample(oh, ow)).collect();
+            let batch = [(0, false), (1, true), (2, true)];
+            let tc = TrainConfig::default();
+            let (l, _, grads) = batch_gradients(&head, &samples, &targets, &batch, &tc).unwrap();
+
+            // candle autodiff on the flipped tokens and targets
+            let (mut tok, mut tgt) = (Vec::new(), Vec::new());
+            let (gh, gw, c) = (
+                config.grid_height(),
+                config.grid_width(),
+                config.in_channels,
+            );
+            for &(i, flip) in &batch {
+                let t = &samples[i].tokens;
+                let sp = config.special_tokens * c;
+                tok.extend_from_slice(&t[..sp]);
+                push_grid(&t[sp..], gh, gw, c, flip, &mut tok);
+                push_target(&targets[i], oh, ow, flip, &mut tgt);
+            }
+            let tok =
+                Tensor::from_vec(tok, (3, config.tokens_per_frame(), c), &Device::Cpu).unwrap();
+            let tgt = Tensor::from_vec(tgt, (3, 1, oh, ow), &Device::Cpu).unwrap();
+            let lc = loss(&head.forward(&tok).unwrap(), &tgt, 1.0, 1.0).unwrap();
+            let gc = lc.backward().unwrap();
+            let lc = f64::from(lc.to_scalar::<f32>().unwrap());
+            assert!(
+                (l - lc).abs() < 1e-5 * lc.abs().max(1.0),
+                "{hidden:?}: loss {l} vs {lc}"
+            );
+            for (k, var) in head.vars().iter().enumerate() {
+                let want: Vec<f32> = gc
+                    .get(var.as_tensor())
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
+                let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
+                let err = want
+                    .iter()
+                    .zip(&grads[k])
+                    .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+                eprintln!(
+                    "{hidden:?} {mode:?}: parameter {k}: max |diff| {err:.2e}, max |grad| {scale:.2e}"
+                );
+                assert_eq!(want.len(), grads[k].len());
+                assert!(
+                    err <= 1e-4 * scale,
+                    "{hidden:?} {mode:?}: parameter {k}: max |diff| {err} (max |grad| {scale})"
+                );
+            }
+        }
+    }
+
+    /// The hand-written AdamW gives candle-nn's AdamW updates.
+    #[test]
+    fn adamw_matches_candle_nn() {
+        use candle_nn::Optimizer;
+        let config = HeadConfig {
+            in_channels: 12,
+            image_height: 56,
+            image_width: 70,
+            patch_size: 14,
+            special_tokens: 0,
+            hidden: vec![6, 5],
+            upsample: UpsampleMode::Bilinear,
+        };
+        let ours = GroundHead::new(config.clone(), 5).unwrap();
+        let theirs = GroundHead::new(config, 5).unwrap();
+        let (lr, wd) = (3e-3, 1e-2);
+        let mut opt = AdamW::new(&ours, lr, wd);
+        let mut reference = candle_nn::AdamW::new(
+            theirs.vars().to_vec(),
+            candle_nn::ParamsAdamW {
+                lr,
+                weight_decay: wd,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        for step in 0..3 {
+            // gradients g_k(i) = sin(i + step) via the loss sum_k <theta_k, g_k>
+            let grads: Vec<Vec<f32>> = ours
+                .vars()
+                .iter()
+                .map(|v| {
+                    (0..v.elem_count())
+                        .map(|i| ((i + 3 * step) as f32 * 0.37).sin())
+                        .collect()
+                })
+                .collect();
+            opt.step(&ours, ours.weights().unwrap(), &grads).unwrap();
+            let mut l = Tensor::zeros((), candle_core::DType::F32, &Device::Cpu).unwrap();
+            for (v, g) in theirs.vars().iter().zip(&grads) {
+                let g = Tensor::from_vec(g.clone(), v.shape(), &Device::Cpu).unwrap();
+                l = (l + (v.as_tensor() * g).unwrap().sum_all().unwrap()).unwrap();
+            }
+            reference.backward_step(&l).unwrap();
+        }
+        for (a, b) in ours
+            .weights()
+            .unwrap()
+            .iter()
+            .zip(theirs.weights().unwrap())
+        {
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - y).abs() <= 1e-6 * (1.0 + y.abs()), "{x} vs {y}");
+            }
+        }
+    }
 }
