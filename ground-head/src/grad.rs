@@ -226,46 +226,39 @@ fn sum_in_order(partial: Vec<(Vec<f32>, f32)>, len: usize) -> (Vec<f32>, Vec<f32
     (w, vec![b])
 }
 
+/// Runs `f::<true>` in an AVX2 + FMA build where the CPU has both (runtime detection), else
+/// `f::<false>` (portable, separate multiply and add).
+macro_rules! dispatch {
+    ($avx:ident, $generic:ident ( $($arg:expr),* )) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                #[allow(unsafe_code)]
+                // SAFETY: the function only enables AVX2 and FMA, which the running CPU has
+                // (checked just above).
+                return unsafe { $avx($($arg),*) };
+            }
+        }
+        $generic::<false>($($arg),*)
+    }};
+}
+
+/// `a * b + c`, fused in the FMA build.
+#[inline(always)]
+fn madd<const F: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if F { a.mul_add(b, c) } else { a * b + c }
+}
+
 /// Gradients of the HWIO weights `[3, 3, ci, co]` and the bias of a 3x3 convolution (padding 1)
-/// with input `x` and output gradient `g`.
+/// with input `x` and output gradient `g`: one partial sum per frame (in parallel), added in frame
+/// order.
 fn conv3x3_weight_grad(x: &Map, g: &Map) -> (Vec<f32>, Vec<f32>) {
-    let (h, w, ci, co) = (x.h, x.w, x.c, g.c);
+    let (ci, co) = (x.c, g.c);
     let partial: Vec<(Vec<f32>, Vec<f32>)> = (0..x.b)
         .into_par_iter()
-        .map(|b| {
-            let mut dw = vec![0.0f32; 9 * ci * co];
-            let mut db = vec![0.0f32; co];
-            for i in 0..h {
-                for j in 0..w {
-                    let o = ((b * h + i) * w + j) * co;
-                    let gp = &g.data[o..o + co];
-                    for (s, &v) in db.iter_mut().zip(gp) {
-                        *s += v;
-                    }
-                    for dy in 0..3 {
-                        let ii = i + dy;
-                        if ii < 1 || ii > h {
-                            continue;
-                        }
-                        for dx in 0..3 {
-                            let jj = j + dx;
-                            if jj < 1 || jj > w {
-                                continue;
-                            }
-                            let src = ((b * h + ii - 1) * w + jj - 1) * ci;
-                            let xp = &x.data[src..src + ci];
-                            let wk = &mut dw[(3 * dy + dx) * ci * co..(3 * dy + dx + 1) * ci * co];
-                            for (&xv, row) in xp.iter().zip(wk.chunks_exact_mut(co)) {
-                                for (d, &gv) in row.iter_mut().zip(gp) {
-                                    *d += xv * gv;
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            (dw, db)
-        })
+        .map(|b| weight_grad_frame(x, g, b))
         .collect();
     let mut dw = vec![0.0f32; 9 * ci * co];
     let mut db = vec![0.0f32; co];
@@ -280,43 +273,127 @@ fn conv3x3_weight_grad(x: &Map, g: &Map) -> (Vec<f32>, Vec<f32>) {
     (dw, db)
 }
 
-/// Gradient of the input (`ci` channels) of a 3x3 convolution (padding 1) with HWIO weights `wt`
-/// from its output gradient `g`: `dx[q, c] = sum_{dy, dx, o} g[q - d + 1, o] W[dy, dx, c, o]`.
-fn conv3x3_input_grad(g: &Map, wt: &[f32], ci: usize) -> Map {
-    let (h, w, co) = (g.h, g.w, g.c);
-    let mut out = vec![0.0f32; g.b * h * w * ci];
-    out.par_chunks_mut(w * ci)
-        .enumerate()
-        .for_each(|(row, dst)| {
-            let (b, ii) = (row / h, row % h);
-            for (jj, px) in dst.chunks_exact_mut(ci).enumerate() {
-                for dy in 0..3 {
-                    // output row i = ii - dy + 1
-                    let i = ii as isize - dy as isize + 1;
-                    if i < 0 || i >= h as isize {
+fn weight_grad_frame(x: &Map, g: &Map, b: usize) -> (Vec<f32>, Vec<f32>) {
+    dispatch!(weight_grad_frame_avx2, weight_grad_frame_generic(x, g, b))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn weight_grad_frame_avx2(x: &Map, g: &Map, b: usize) -> (Vec<f32>, Vec<f32>) {
+    weight_grad_frame_generic::<true>(x, g, b)
+}
+
+/// Frame `b`'s part of [`conv3x3_weight_grad`]: `dW[d, c, :] += x[px + d - 1, c] g[px, :]`.
+#[inline(always)]
+fn weight_grad_frame_generic<const F: bool>(x: &Map, g: &Map, b: usize) -> (Vec<f32>, Vec<f32>) {
+    let (h, w, ci, co) = (x.h, x.w, x.c, g.c);
+    let mut dw = vec![0.0f32; 9 * ci * co];
+    let mut db = vec![0.0f32; co];
+    for i in 0..h {
+        for j in 0..w {
+            let o = ((b * h + i) * w + j) * co;
+            let gp = &g.data[o..o + co];
+            for (s, &v) in db.iter_mut().zip(gp) {
+                *s += v;
+            }
+            for dy in 0..3 {
+                let ii = i + dy;
+                if ii < 1 || ii > h {
+                    continue;
+                }
+                for dx in 0..3 {
+                    let jj = j + dx;
+                    if jj < 1 || jj > w {
                         continue;
                     }
-                    for dx in 0..3 {
-                        let j = jj as isize - dx as isize + 1;
-                        if j < 0 || j >= w as isize {
-                            continue;
-                        }
-                        let o = ((b * h + i as usize) * w + j as usize) * co;
-                        let gp = &g.data[o..o + co];
-                        let wk = &wt[(3 * dy + dx) * ci * co..(3 * dy + dx + 1) * ci * co];
-                        for (d, wr) in px.iter_mut().zip(wk.chunks_exact(co)) {
-                            *d += wr.iter().zip(gp).map(|(a, b)| a * b).sum::<f32>();
+                    let src = ((b * h + ii - 1) * w + jj - 1) * ci;
+                    let xp = &x.data[src..src + ci];
+                    let wk = &mut dw[(3 * dy + dx) * ci * co..(3 * dy + dx + 1) * ci * co];
+                    for (&xv, row) in xp.iter().zip(wk.chunks_exact_mut(co)) {
+                        for (d, &gv) in row.iter_mut().zip(gp) {
+                            *d = madd::<F>(xv, gv, *d);
                         }
                     }
                 }
             }
-        });
+        }
+    }
+    (dw, db)
+}
+
+/// Gradient of the input (`ci` channels) of a 3x3 convolution (padding 1) with HWIO weights `wt`
+/// from its output gradient `g`: `dx[q, c] = sum_{dy, dx, o} g[q - d + 1, o] W[dy, dx, c, o]`,
+/// computed per input pixel as broadcast-multiply-adds over `c` with the weights transposed to
+/// `[3, 3, co, ci]`.
+fn conv3x3_input_grad(g: &Map, wt: &[f32], ci: usize) -> Map {
+    let (h, w, co) = (g.h, g.w, g.c);
+    let mut wtt = vec![0.0f32; 9 * co * ci];
+    for k in 0..9 {
+        for c in 0..ci {
+            for o in 0..co {
+                wtt[(k * co + o) * ci + c] = wt[(k * ci + c) * co + o];
+            }
+        }
+    }
+    let mut out = vec![0.0f32; g.b * h * w * ci];
+    out.par_chunks_mut(w * ci)
+        .enumerate()
+        .for_each(|(row, dst)| input_grad_row(g, &wtt, ci, row, dst));
     Map {
         b: g.b,
         h,
         w,
         c: ci,
         data: out,
+    }
+}
+
+fn input_grad_row(g: &Map, wtt: &[f32], ci: usize, row: usize, dst: &mut [f32]) {
+    dispatch!(
+        input_grad_row_avx2,
+        input_grad_row_generic(g, wtt, ci, row, dst)
+    )
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn input_grad_row_avx2(g: &Map, wtt: &[f32], ci: usize, row: usize, dst: &mut [f32]) {
+    input_grad_row_generic::<true>(g, wtt, ci, row, dst);
+}
+
+/// Input row `row = (b, ii)` of [`conv3x3_input_grad`] (`wtt`: weights as `[3, 3, co, ci]`).
+#[inline(always)]
+fn input_grad_row_generic<const F: bool>(
+    g: &Map,
+    wtt: &[f32],
+    ci: usize,
+    row: usize,
+    dst: &mut [f32],
+) {
+    let (h, w, co) = (g.h, g.w, g.c);
+    let (b, ii) = (row / h, row % h);
+    for (jj, px) in dst.chunks_exact_mut(ci).enumerate() {
+        for dy in 0..3 {
+            // output row i = ii - dy + 1
+            let i = ii as isize - dy as isize + 1;
+            if i < 0 || i >= h as isize {
+                continue;
+            }
+            for dx in 0..3 {
+                let j = jj as isize - dx as isize + 1;
+                if j < 0 || j >= w as isize {
+                    continue;
+                }
+                let o = ((b * h + i as usize) * w + j as usize) * co;
+                let gp = &g.data[o..o + co];
+                let wk = &wtt[(3 * dy + dx) * co * ci..(3 * dy + dx + 1) * co * ci];
+                for (&gv, wr) in gp.iter().zip(wk.chunks_exact(ci)) {
+                    for (d, &wv) in px.iter_mut().zip(wr) {
+                        *d = madd::<F>(gv, wv, *d);
+                    }
+                }
+            }
+        }
     }
 }
 
