@@ -29,15 +29,23 @@ pub struct QueryConfig {
     /// when the segmenter finds nothing; with a whole-image encoder, the best-ranked keyframes
     /// of a small object often do not show it (they show what co-occurs with it: on the sim's
     /// apartment the first keyframe showing a washer of the heart ranks 78th, a monitor 69th,
-    /// a kettle 25th), so one or two empty calls are no evidence of absence (our choice: 10).
+    /// a kettle 25th), so one or two empty calls are no evidence of absence. Measured there: 10
+    /// reaches the lamps, the kettle and two monitors but not the washers (37 calls with 20);
+    /// our choice: 20 (an absent concept costs 20 calls, about 1 s of SAM3 on a desktop GPU).
     pub max_consecutive_empty: usize,
-    /// Hard cap on segmenter calls per query (our choice: 40, with the patience above a query
-    /// for an absent concept costs 10 calls and a present one rarely more than 30).
+    /// Hard cap on segmenter calls per query (our choice: 64; on the sim's apartment only the
+    /// five keyboards, spread over three rooms, needed more than 40).
     pub max_segmenter_calls: usize,
     /// Back-projection and outlier parameters.
     pub cloud: CloudParams,
     /// Box fitting method.
     pub box_fit: BoxFit,
+    /// Every box extent is at least this (metres). Points sample the surfaces a camera saw: a
+    /// flat part seen from the front (a washer, a mirror, a picture) gives a box of zero depth,
+    /// which contains neither the object's centre (behind the surface) nor any volume, so its
+    /// strict match and IoU are 0 however well it was segmented (our choice: 0.02, twice the
+    /// thinnest parts of the sim and about the depth noise of a GFM at 2 m).
+    pub min_extent_m: f64,
     /// World up (z-up, DESIGN.md "Conventions"), a candidate vertical for [`BoxFit::MinVolume`].
     pub up: Vector3<f64>,
     /// Without mask evidence (see [`Self::fuse_min_votes`]), a detection and an instance are the
@@ -79,10 +87,11 @@ impl Default for QueryConfig {
         Self {
             mask_score_threshold: 0.5,
             min_score_ratio: 0.9,
-            max_consecutive_empty: 10,
-            max_segmenter_calls: 40,
+            max_consecutive_empty: 20,
+            max_segmenter_calls: 64,
             cloud: CloudParams::default(),
             box_fit: BoxFit::MinVolume,
+            min_extent_m: 0.02,
             up: Vector3::z(),
             fuse_overlap: 0.25,
             fuse_min_votes: 8,
@@ -647,7 +656,7 @@ impl ObjectMemory {
                     similarity,
                     camera_points: cloud.camera,
                 };
-                let Some(bbox) = OrientedBox::fit(&cloud.world, cfg.box_fit, &cfg.up) else {
+                let Some(bbox) = fit_box(&cloud.world, cfg) else {
                     continue;
                 };
                 let det = ObjectInstance {
@@ -820,6 +829,15 @@ impl MaskEvidence<'_> {
     }
 }
 
+/// [`OrientedBox::fit`] by `cfg.box_fit`, each extent then raised to at least
+/// [`QueryConfig::min_extent_m`] about the same centre.
+fn fit_box(points: &[Point3<f64>], cfg: &QueryConfig) -> Option<OrientedBox> {
+    let mut b = OrientedBox::fit(points, cfg.box_fit, &cfg.up)?;
+    let m = cfg.min_extent_m.max(0.0);
+    b.extents = b.extents.map(|e| e.max(m));
+    Some(b)
+}
+
 /// Rebuilds an instance (world points and box) from its observations and the current node
 /// transforms.
 fn build_instance(
@@ -837,7 +855,7 @@ fn build_instance(
         );
     }
     let points = subsample(points, cfg.max_instance_points);
-    let bbox = OrientedBox::fit(&points, cfg.box_fit, &cfg.up).ok_or(MemoryError::Invalid {
+    let bbox = fit_box(&points, cfg).ok_or(MemoryError::Invalid {
         what: "object instance",
         message: "no finite points after re-transform".into(),
     })?;

@@ -123,14 +123,14 @@ fn patience_reaches_a_low_ranked_view_and_absence_costs_the_patience() {
     let g = gt_box(&w.boxes[1]);
     assert!(clio_quirk_contains(&found[0].bbox, &g.center));
     assert!(clio_quirk_contains(&g, &found[0].bbox.center));
-    // an absent concept costs at most the patience (10 distinct views here would; 6 exist)
+    // an absent concept costs at most the patience (20 distinct views; 6 exist here)
     let before = s.calls.get();
     let (r, _) = mem.resolve("piano", &cands, &s).unwrap();
     assert_eq!(r, QueryResult::NotPresent);
     assert_eq!(s.calls.get() - before, 6);
     let d = QueryConfig::default();
-    assert_eq!(d.max_consecutive_empty, 10);
-    assert!(d.max_segmenter_calls >= 4 * d.max_consecutive_empty);
+    assert_eq!(d.max_consecutive_empty, 20);
+    assert_eq!(d.max_segmenter_calls, 64);
 }
 
 #[test]
@@ -246,4 +246,33 @@ fn an_object_hidden_behind_another_is_not_fused_into_it() {
     }
     // the far chair's top, visible above the near one in the second view, joined the far chair
     assert!(found.iter().any(|f| f.observations.len() == 2));
+}
+
+#[test]
+fn flat_parts_seen_from_the_front_get_a_minimum_depth() {
+    // a 1 cm thick picture on a wall seen from the front: its points lie on one plane
+    let pic = b("picture", [0.0, -0.01, 1.0], [0.4, 0.0, 1.3]);
+    let w = TestWorld {
+        boxes: vec![b("wall", [-1.0, 0.0, 0.0], [1.5, 0.1, 2.5]), pic.clone()],
+    };
+    let views = [([0.2, -1.5, 1.2], [0.2, 0.0, 1.15])];
+    let g = gt_box(&pic);
+    let dir = tempfile::tempdir().unwrap();
+    let flat = QueryConfig {
+        min_extent_m: 0.0,
+        ..QueryConfig::default()
+    };
+    let mem = memory_of(dir.path(), &w, &views, 0.0, flat);
+    let s = seg(&w);
+    let (r, _) = mem.resolve("picture", &[(0, 0.9)], &s).unwrap();
+    let f = r.instances()[0].bbox;
+    assert!(f.extents.min() < 1e-6, "{:?}", f.extents);
+    assert!(!clio_quirk_contains(&f, &g.center));
+    assert!(f.iou(&g) < 1e-4);
+    let mem = ObjectMemory::new(mem.into_store(), QueryConfig::default());
+    let (r, _) = mem.resolve("picture", &[(0, 0.9)], &s).unwrap();
+    let f = r.instances()[0].bbox;
+    assert!((f.extents.min() - 0.02).abs() < 1e-9);
+    assert!(clio_quirk_contains(&f, &g.center) && clio_quirk_contains(&g, &f.center));
+    assert!(f.iou(&g) > 0.3, "IoU {}", f.iou(&g));
 }
