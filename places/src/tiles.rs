@@ -1106,22 +1106,29 @@ pub(crate) fn tile_submap(
                 rc.clear();
                 rc.resize(nr * np, 0);
                 for (jj, out) in rc.chunks_exact_mut(np).enumerate() {
-                    let row = &covered[(q0 + jj) * w..(q0 + jj + 1) * w];
-                    let mut acc: u32 = row[p0..p0 + steps].iter().map(|&x| u32::from(x)).sum();
+                    let start = (q0 + jj) * w + p0;
+                    let row = &covered[start..start + np - 1 + steps];
+                    let mut acc: u32 = row[..steps].iter().map(|&x| u32::from(x)).sum();
                     out[0] = acc;
-                    for k in 1..np {
-                        acc = acc + u32::from(row[p0 + k - 1 + steps]) - u32::from(row[p0 + k - 1]);
-                        out[k] = acc;
+                    for ((o, &add), &sub) in out[1..].iter_mut().zip(&row[steps..]).zip(row) {
+                        acc = acc + u32::from(add) - u32::from(sub);
+                        *o = acc;
                     }
                 }
                 cov.clear();
                 cov.resize(nq * np, 0);
-                for k in 0..np {
-                    let mut acc: u32 = (0..steps).map(|jj| rc[jj * np + k]).sum();
-                    cov[k] = acc;
-                    for qq in 1..nq {
-                        acc = acc + rc[(qq - 1 + steps) * np + k] - rc[(qq - 1) * np + k];
-                        cov[qq * np + k] = acc;
+                for src in rc.chunks_exact(np).take(steps) {
+                    for (c, &x) in cov[..np].iter_mut().zip(src) {
+                        *c += x;
+                    }
+                }
+                for qq in 1..nq {
+                    let (prev, cur) = cov.split_at_mut(qq * np);
+                    let prev = &prev[(qq - 1) * np..];
+                    let add = &rc[(qq - 1 + steps) * np..(qq + steps) * np];
+                    let sub = &rc[(qq - 1) * np..qq * np];
+                    for (((c, &pv), &a), &sb) in cur[..np].iter_mut().zip(prev).zip(add).zip(sub) {
+                        *c = pv + a - sb;
                     }
                 }
                 for q in q0..=q1 {
