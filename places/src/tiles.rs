@@ -124,10 +124,13 @@ impl BlockedLevel {
         let (w, h) = (self.w as usize, self.h as usize);
         let cw = self.coarse_cols();
         let mut coarse = vec![0u64; (cw * h.div_ceil(COARSE)).div_ceil(64).max(1)];
-        for j in 0..h {
-            for i in 0..w {
-                let k = j * w + i;
-                if self.bits[k / 64] >> (k % 64) & 1 == 1 {
+        for (m, &word) in self.bits.iter().enumerate() {
+            let mut x = word;
+            while x != 0 {
+                let k = m * 64 + x.trailing_zeros() as usize;
+                x &= x - 1;
+                if k < w * h {
+                    let (i, j) = (k % w, k / w);
                     let b = (j / COARSE) * cw + i / COARSE;
                     coarse[b / 64] |= 1 << (b % 64);
                 }
@@ -1453,6 +1456,26 @@ mod tests {
                 })
                 .collect();
             assert!(!tiling.tiles.is_empty(), "submap {s} has no tiles");
+            // The coarse obstacle index never hides a blocked sample: segments between tile
+            // centres (sampled every half cell, as the edge test does) touch a blocked cell only
+            // where `may_cross` says they may.
+            let (mut maybe, mut hits) = (0, 0);
+            for (ta, tb) in tiling.tiles.iter().zip(tiling.tiles.iter().skip(7)) {
+                let (a, b) = (ta.frame.centre, tb.frame.centre);
+                let k = ((b - a).norm() / (0.5 * bm.cell)).ceil().clamp(1.0, 4096.0) as usize;
+                let blocked = (0..=k).any(|i| bm.blocked(&(a + (b - a) * (i as f64 / k as f64))));
+                let may = bm.may_cross(&a, &b);
+                assert!(
+                    may || !blocked,
+                    "submap {s}: may_cross false on a blocked segment"
+                );
+                maybe += usize::from(may);
+                hits += usize::from(blocked);
+            }
+            assert!(
+                hits > 0 && maybe < tiling.tiles.len(),
+                "{hits} blocked, {maybe} maybe"
+            );
             for t in &tiling.tiles {
                 let [pa, qa, level] = t.key;
                 let mut counts: std::collections::BTreeMap<KeyframeId, u32> = Default::default();
