@@ -17,7 +17,11 @@ use std::sync::Mutex;
 use regions::metrics::{region_precision_recall, tiles_to_points};
 use regions::{Params, PartitionParams, closed_set_partition};
 use sim::{EncoderOracle, LabelEmbedder};
-use simmap::{build, demo_encoder_params, gt_room};
+use simmap::{build, demo_encoder_params};
+
+fn gt_at(world: &sim::World, p: [f64; 3]) -> Option<u16> {
+    world.room_at(p[0], p[1]).map(|r| r.0)
+}
 
 struct MiniLmLabels {
     model: gfm::minilm::MiniLm,
@@ -90,7 +94,8 @@ fn query_hits<E: LabelEmbedder>(m: &simmap::SimMap<E>, name: &str) -> Vec<(Optio
         .map(|r| {
             let mut c: BTreeMap<Option<u16>, usize> = BTreeMap::new();
             for n in &r.places {
-                *c.entry(gt_room(&m.world, &g[*n].centre)).or_default() += 1;
+                *c.entry(gt_at(&m.world, m.stats[n.index()].position))
+                    .or_default() += 1;
             }
             let (best, cnt) = c.iter().max_by_key(|e| *e.1).map(|e| (*e.0, *e.1)).unwrap();
             (best, cnt as f64 / r.places.len() as f64)
@@ -253,7 +258,9 @@ fn diag_map<E: LabelEmbedder>(seed: u64, m: &simmap::SimMap<E>) {
             let mut per: BTreeMap<Option<u16>, [Vec<f64>; 4]> = BTreeMap::new();
             for n in g.node_indices() {
                 let i = n.index();
-                let e = per.entry(gt_room(&m.world, &g[n].centre)).or_default();
+                let e = per
+                    .entry(gt_at(&m.world, m.stats[n.index()].position))
+                    .or_default();
                 let k = m.stats[i].kappa;
                 e[0].push(k);
                 e[1].push(if k > 0.0 {
@@ -280,7 +287,8 @@ fn diag_map<E: LabelEmbedder>(seed: u64, m: &simmap::SimMap<E>) {
                 .map(|r| {
                     let mut c: BTreeMap<Option<u16>, usize> = BTreeMap::new();
                     for n in &r.places {
-                        *c.entry(gt_room(&m.world, &g[*n].centre)).or_default() += 1;
+                        *c.entry(gt_at(&m.world, m.stats[n.index()].position))
+                            .or_default() += 1;
                     }
                     let best = c.iter().max_by_key(|e| *e.1).map(|e| *e.0).unwrap();
                     (best, r.places.len())
@@ -333,11 +341,7 @@ fn diag_map<E: LabelEmbedder>(seed: u64, m: &simmap::SimMap<E>) {
         for r in &part.rooms {
             let mut c: BTreeMap<Option<u16>, usize> = BTreeMap::new();
             for &i in &r.places {
-                *c.entry(gt_room(
-                    &m.world,
-                    &g[petgraph::stable_graph::NodeIndex::new(i)].centre,
-                ))
-                .or_default() += 1;
+                *c.entry(gt_at(&m.world, m.stats[i].position)).or_default() += 1;
             }
             eprintln!(
                 "  room {:>12} {:>4}: {c:?}",
@@ -348,7 +352,7 @@ fn diag_map<E: LabelEmbedder>(seed: u64, m: &simmap::SimMap<E>) {
         // Oracle partition: places grouped by their GT room.
         let mut orc: BTreeMap<Option<u16>, Vec<[f64; 3]>> = BTreeMap::new();
         for n in g.node_indices() {
-            orc.entry(gt_room(&m.world, &g[n].centre))
+            orc.entry(gt_at(&m.world, m.stats[n.index()].position))
                 .or_default()
                 .push(m.stats[n.index()].position);
         }
@@ -359,6 +363,36 @@ fn diag_map<E: LabelEmbedder>(seed: u64, m: &simmap::SimMap<E>) {
             osc.precision, osc.recall
         );
         let floor: Vec<[f64; 3]> = gt.iter().flatten().copied().collect();
+        {
+            let mut conf: BTreeMap<Option<u16>, BTreeMap<String, usize>> = BTreeMap::new();
+            for n in g.node_indices() {
+                *conf
+                    .entry(gt_at(&m.world, m.stats[n.index()].position))
+                    .or_default()
+                    .entry(names[part.initial_labels[n.index()]].clone())
+                    .or_default() += 1;
+            }
+            for (r, c) in &conf {
+                eprintln!("  initial labels in GT {r:?}: {c:?}");
+            }
+        }
+        {
+            let mut cm: BTreeMap<usize, Vec<[f64; 3]>> = BTreeMap::new();
+            for n in g.node_indices() {
+                cm.entry(part.communities[n.index()])
+                    .or_default()
+                    .push(m.stats[n.index()].position);
+            }
+            let cc: Vec<Vec<[f64; 3]>> = cm.into_values().collect();
+            let cf = regions::metrics::fill_floor(&cc, &floor, 1.5).unwrap();
+            let c = region_precision_recall(&cf, &gt).unwrap();
+            eprintln!(
+                "communities as rooms ({}): filled P {:.3} R {:.3}",
+                cc.len(),
+                c.precision,
+                c.recall
+            );
+        }
         for md in [0.75, 1.5, 3.0] {
             let ocent: Vec<Vec<[f64; 3]>> = orc.values().cloned().collect();
             let of = regions::metrics::fill_floor(&ocent, &floor, md).unwrap();
@@ -491,11 +525,7 @@ fn variants<E: LabelEmbedder>(m: &simmap::SimMap<E>, names: &[String], cats: &[V
                 .map(|r| {
                     let mut c: BTreeMap<Option<u16>, usize> = BTreeMap::new();
                     for &i in r {
-                        *c.entry(gt_room(
-                            &m.world,
-                            &g[petgraph::stable_graph::NodeIndex::new(i)].centre,
-                        ))
-                        .or_default() += 1;
+                        *c.entry(gt_at(&m.world, m.stats[i].position)).or_default() += 1;
                     }
                     let (best, cnt) = c.iter().max_by_key(|e| *e.1).map(|e| (*e.0, *e.1)).unwrap();
                     format!(
@@ -509,4 +539,119 @@ fn variants<E: LabelEmbedder>(m: &simmap::SimMap<E>, names: &[String], cats: &[V
             eprintln!("  V {name:>12} {tag:>16}: in {:.2} {hits:?}", frac);
         }
     }
+}
+
+/// Loads a map folder written by `foundit demo --seed SEED --out DIR` (DIR/map): the places layer,
+/// the keyframe store, per-place vMFs as foundit's `Mapper::place_stats` fits them, and place
+/// positions mapped into the world by the demo's alignment (Umeyama with scale of estimated vs
+/// ground-truth camera centres).
+fn load_demo(dir: &std::path::Path, seed: u64) -> simmap::SimMap<MiniLmLabels> {
+    use nalgebra::{Matrix3, Matrix4, Point3, Vector3, Vector4};
+    let map: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("map.json")).unwrap()).unwrap();
+    let layer = places::PlacesLayer::load(&dir.join(map["places_file"].as_str().unwrap())).unwrap();
+    let store = memory::KeyframeStore::open_read_only(dir.join("keyframes"), None).unwrap();
+    let subs: Vec<Matrix4<f64>> = map["submaps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            let v: Vec<f64> = s["world_from_submap"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect();
+            Matrix4::from_column_slice(&v)
+        })
+        .collect();
+    let (mut est, mut gt) = (Vec::new(), Vec::new());
+    for k in map["keyframes"].as_array().unwrap() {
+        let v: Vec<f64> = k["submap_from_camera"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let m = subs[k["submap"].as_u64().unwrap() as usize] * Matrix4::from_row_slice(&v);
+        let h = m * Vector4::new(0.0, 0.0, 0.0, 1.0);
+        if let Some(p) = k["gt_pose"].as_array() {
+            est.push(Point3::new(h.x / h.w, h.y / h.w, h.z / h.w));
+            gt.push(Point3::new(
+                p[0].as_f64().unwrap(),
+                p[1].as_f64().unwrap(),
+                p[2].as_f64().unwrap(),
+            ));
+        }
+    }
+    // Umeyama with scale.
+    let nf = est.len() as f64;
+    let mu_s = est.iter().map(|p| p.coords).sum::<Vector3<f64>>() / nf;
+    let mu_d = gt.iter().map(|p| p.coords).sum::<Vector3<f64>>() / nf;
+    let mut cov = Matrix3::zeros();
+    let mut var_s = 0.0;
+    for (s, d) in est.iter().zip(&gt) {
+        cov += (d.coords - mu_d) * (s.coords - mu_s).transpose();
+        var_s += (s.coords - mu_s).norm_squared();
+    }
+    cov /= nf;
+    var_s /= nf;
+    let svd = cov.svd(true, true);
+    let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
+    let mut dm = Matrix3::identity();
+    if (u * vt).determinant() < 0.0 {
+        dm[(2, 2)] = -1.0;
+    }
+    let r = u * dm * vt;
+    let sv = svd.singular_values;
+    let scale = (sv[0] * dm[(0, 0)] + sv[1] * dm[(1, 1)] + sv[2] * dm[(2, 2)]) / var_s;
+    let t = mu_d - scale * (r * mu_s);
+    let g = layer.graph();
+    let dim = store.dim();
+    let prior = vmf::VmfPrior::default();
+    let mut stats = vec![regions::PlaceStat::new(vec![0.0; dim], 0.0, [0.0; 3]); g.node_bound()];
+    for idx in g.node_indices() {
+        let place = &g[idx];
+        let mut st = vmf::VmfStats::new(dim);
+        for kc in &place.keyframes {
+            if let Ok(e) = store.embedding(kc.keyframe.0 as u32) {
+                st.push(e).unwrap();
+            }
+        }
+        let c = scale * (r * place.centre.coords) + t;
+        stats[idx.index()] = if st.is_empty() {
+            regions::PlaceStat::new(vec![0.0; dim], 0.0, [c.x, c.y, c.z])
+        } else {
+            let v = st.fit_regularized(&prior).unwrap();
+            regions::PlaceStat::new(v.mean().to_vec(), v.kappa(), [c.x, c.y, c.z])
+        };
+    }
+    let world = sim::World::generate(&sim::WorldParams {
+        seed,
+        ..sim::WorldParams::default()
+    })
+    .unwrap();
+    eprintln!(
+        "demo map {}: {} places, alignment scale {scale:.4}",
+        dir.display(),
+        g.node_count()
+    );
+    simmap::SimMap {
+        world,
+        layer,
+        stats,
+        oracle: EncoderOracle::new(minilm(), demo_encoder_params(seed)),
+    }
+}
+
+/// Diagnostics on a demo map: `DEMO_MAP=/tmp/out/map DEMO_SEED=0`.
+#[test]
+#[ignore = "diagnostics on a foundit demo map"]
+fn diagnose_demo() {
+    let dir = std::path::PathBuf::from(std::env::var("DEMO_MAP").expect("DEMO_MAP"));
+    let seed: u64 = std::env::var("DEMO_SEED")
+        .map(|s| s.parse().unwrap())
+        .unwrap_or(0);
+    let m = load_demo(&dir, seed);
+    diag_map(seed, &m);
 }
