@@ -783,7 +783,14 @@ impl Scratch {
             (level.gx, &mut self.gxw),
             (level.gy, &mut self.gyw),
         ] {
-            if fast {
+            if fast && bl.w == [1.0, 0.0, 0.0, 0.0] {
+                // an integer position (every corner at level 0): the samples are the stored
+                // values, exactly what the interpolation gives with these weights
+                for (j, o) in out.chunks_exact_mut(stride).take(win).enumerate() {
+                    let r = (bl.y0 as usize + j) * plane.pw + bl.x0 as usize;
+                    o.copy_from_slice(&plane.data[r..r + stride]);
+                }
+            } else if fast {
                 k.sample(plane, bl, stride, win, out);
             } else {
                 for (j, o) in out.chunks_exact_mut(stride).enumerate() {
