@@ -16,6 +16,14 @@
 //! a torn last record is cut off, and keyframe folders without a record (a crash between rename and
 //! append) or temporary folders are removed. Every keyframe whose `insert` returned is intact.
 //!
+//! **Background writes.** [`KeyframeStore::set_background_writes`] moves the file writes of
+//! `insert` (PNG encoding, the three steps above) to one writer thread: `insert` then validates,
+//! updates the embedding matrix and metadata in RAM and queues the files, which readers of this
+//! store get from RAM until they are on disk. [`KeyframeStore::flush`] waits until every queued
+//! keyframe is committed (and reports a failed write); the writer commits in id order, so the log
+//! on disk is always a prefix of the store in RAM, and a crash loses only queued keyframes, never
+//! a committed one. `nodes.json` rewrites go through the same queue. A caller with its own commit point (foundit's `map.json`) flushes before it.
+//!
 //! Raw `f32` is used for depth and confidence instead of 16-bit PNG: it is exact (GFM depth is
 //! floating point; NaN marks invalid pixels), and reading 1.2 MB is faster than PNG decoding.
 //!
@@ -27,6 +35,7 @@ use std::collections::HashMap;
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Condvar, Mutex, mpsc};
 
 use nalgebra::Matrix4;
 use serde::{Deserialize, Serialize};
@@ -172,6 +181,242 @@ pub struct KeyframeStore {
     recovery: Recovery,
     durable: bool,
     read_only: bool,
+    writer: Option<Writer>,
+}
+
+/// The files of a keyframe queued for the background writer.
+#[derive(Debug)]
+struct PendingFiles {
+    image: RgbImage,
+    depth: FloatImage,
+    confidence: Option<FloatImage>,
+}
+
+/// One write of the background writer, done in queue order.
+enum Job {
+    /// Commit a keyframe: its files and its log record.
+    Keyframe {
+        id: KeyframeId,
+        files: Arc<PendingFiles>,
+        record: Vec<u8>,
+        durable: bool,
+    },
+    /// Rewrite `nodes.json` atomically with these bytes.
+    Nodes { json: Vec<u8>, durable: bool },
+}
+
+/// What the store and its writer thread share.
+#[derive(Debug, Default)]
+struct WriterState {
+    /// Queued keyframes not on disk yet.
+    pending: HashMap<KeyframeId, Arc<PendingFiles>>,
+    /// Jobs queued and not finished yet.
+    outstanding: usize,
+    /// The first failed write (sticky: later jobs are not done).
+    error: Option<String>,
+    /// Milliseconds the writer spent committing keyframes.
+    busy_ms: f64,
+    /// Keyframes committed by the writer.
+    written: usize,
+}
+
+#[derive(Debug, Default)]
+struct WriterShared {
+    state: Mutex<WriterState>,
+    changed: Condvar,
+}
+
+/// The background writer thread of a store.
+#[derive(Debug)]
+struct Writer {
+    tx: Option<mpsc::Sender<Job>>,
+    handle: Option<std::thread::JoinHandle<()>>,
+    shared: Arc<WriterShared>,
+}
+
+impl Writer {
+    fn spawn(root: PathBuf) -> Result<Self> {
+        let (tx, rx) = mpsc::channel::<Job>();
+        let shared = Arc::new(WriterShared::default());
+        let sh = shared.clone();
+        let dir = root.clone();
+        let handle = std::thread::Builder::new()
+            .name("keyframe-writer".into())
+            .spawn(move || {
+                for job in rx {
+                    let failed = lock_state(&sh).error.is_some();
+                    let t = std::time::Instant::now();
+                    let (id, res) = match &job {
+                        _ if failed => (None, Ok(())),
+                        Job::Keyframe {
+                            id,
+                            files,
+                            record,
+                            durable,
+                        } => (
+                            Some(*id),
+                            commit_keyframe(&dir, *id, files, record, *durable),
+                        ),
+                        Job::Nodes { json, durable } => {
+                            (None, write_atomic(&dir.join(NODES_FILE), json, *durable))
+                        }
+                    };
+                    let mut st = lock_state(&sh);
+                    st.busy_ms += t.elapsed().as_secs_f64() * 1e3;
+                    st.outstanding = st.outstanding.saturating_sub(1);
+                    if let Job::Keyframe { id, .. } = &job {
+                        st.pending.remove(id);
+                    }
+                    match res {
+                        Ok(()) if !failed && id.is_some() => st.written += 1,
+                        Ok(()) => {}
+                        Err(e) => {
+                            let what = match id {
+                                Some(id) => format!("keyframe {id}"),
+                                None => NODES_FILE.to_string(),
+                            };
+                            st.error.get_or_insert_with(|| format!("{what}: {e}"));
+                        }
+                    }
+                    drop(st);
+                    sh.changed.notify_all();
+                }
+            })
+            .map_err(|e| MemoryError::Io {
+                path: root.clone(),
+                source: e,
+            })?;
+        Ok(Self {
+            tx: Some(tx),
+            handle: Some(handle),
+            shared,
+        })
+    }
+
+    /// Queues a job (`pending` files first, so readers find them); errors once a write failed.
+    fn send(&self, job: Job) -> Result<()> {
+        let mut st = lock_state(&self.shared);
+        if let Some(message) = &st.error {
+            return Err(MemoryError::Invalid {
+                what: "background keyframe write",
+                message: message.clone(),
+            });
+        }
+        let id = match &job {
+            Job::Keyframe { id, files, .. } => {
+                st.pending.insert(*id, files.clone());
+                Some(*id)
+            }
+            Job::Nodes { .. } => None,
+        };
+        st.outstanding += 1;
+        drop(st);
+        let sent = self.tx.as_ref().is_some_and(|tx| tx.send(job).is_ok());
+        if !sent {
+            let mut st = lock_state(&self.shared);
+            st.outstanding = st.outstanding.saturating_sub(1);
+            if let Some(id) = id {
+                st.pending.remove(&id);
+            }
+            return Err(MemoryError::Invalid {
+                what: "background keyframe write",
+                message: "the writer thread has stopped".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Waits until nothing is queued; the sticky error, if a write failed.
+    fn flush(&self) -> Result<()> {
+        let mut st = lock_state(&self.shared);
+        while st.outstanding > 0 {
+            st = self
+                .shared
+                .changed
+                .wait(st)
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+        }
+        match &st.error {
+            Some(message) => Err(MemoryError::Invalid {
+                what: "background keyframe write",
+                message: message.clone(),
+            }),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for Writer {
+    fn drop(&mut self) {
+        // closing the channel ends the thread after the queued jobs
+        self.tx.take();
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+fn lock_state(sh: &WriterShared) -> std::sync::MutexGuard<'_, WriterState> {
+    sh.state
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Writes a keyframe's files and appends its record: the three durable steps of the module docs.
+fn commit_keyframe(
+    root: &Path,
+    id: KeyframeId,
+    files: &PendingFiles,
+    record: &[u8],
+    durable: bool,
+) -> Result<()> {
+    let kf_root = root.join(KF_DIR);
+    let tmp = kf_root.join(format!(".tmp-{}", kf_dir_name(id)));
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    fs::create_dir(&tmp).map_err(io_err(&tmp))?;
+    let png_path = tmp.join("image.png");
+    write_synced(
+        &png_path,
+        &encode_png_rgb(&files.image, &png_path)?,
+        durable,
+    )?;
+    write_synced(
+        &tmp.join("depth.f32"),
+        &encode_float_image(&files.depth),
+        durable,
+    )?;
+    if let Some(c) = &files.confidence {
+        write_synced(&tmp.join("confidence.f32"), &encode_float_image(c), durable)?;
+    }
+    if durable {
+        sync_dir(&tmp)?;
+    }
+    let fin = kf_root.join(kf_dir_name(id));
+    if fin.exists() {
+        // left by a crash after rename but before the log append: not committed
+        fs::remove_dir_all(&fin).map_err(io_err(&fin))?;
+    }
+    fs::rename(&tmp, &fin).map_err(io_err(&fin))?;
+    if durable {
+        sync_dir(&kf_root)?;
+    }
+    let lpath = root.join(LOG_FILE);
+    let mut log = open_append(&lpath)?;
+    let before = log.metadata().map_err(io_err(&lpath))?.len();
+    let res = log
+        .write_all(record)
+        .and_then(|_| if durable { log.sync_data() } else { Ok(()) });
+    if let Err(e) = res {
+        // never leave a torn record behind in a live store
+        let _ = log.set_len(before);
+        return Err(MemoryError::Io {
+            path: lpath,
+            source: e,
+        });
+    }
+    Ok(())
 }
 
 /// L2-normalizes `v` in place; errors on non-finite values or zero norm.
@@ -271,6 +516,7 @@ impl KeyframeStore {
             recovery: Recovery::default(),
             durable: true,
             read_only: false,
+            writer: None,
         })
     }
 
@@ -337,6 +583,7 @@ impl KeyframeStore {
             recovery,
             durable: true,
             read_only: false,
+            writer: None,
         })
     }
 
@@ -370,6 +617,7 @@ impl KeyframeStore {
             recovery: Recovery::default(),
             durable: false,
             read_only: true,
+            writer: None,
         })
     }
 
@@ -535,38 +783,6 @@ impl KeyframeStore {
             (None, None) => f32::NEG_INFINITY,
         };
         let id = self.keyframes.len() as KeyframeId;
-        let kf_root = self.root.join(KF_DIR);
-        let tmp = kf_root.join(format!(".tmp-{}", kf_dir_name(id)));
-        if tmp.exists() {
-            fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
-        }
-        fs::create_dir(&tmp).map_err(io_err(&tmp))?;
-        let png_path = tmp.join("image.png");
-        write_synced(&png_path, &encode_png_rgb(&image, &png_path)?, self.durable)?;
-        write_synced(
-            &tmp.join("depth.f32"),
-            &encode_float_image(&depth),
-            self.durable,
-        )?;
-        if let Some(c) = &confidence {
-            write_synced(
-                &tmp.join("confidence.f32"),
-                &encode_float_image(c),
-                self.durable,
-            )?;
-        }
-        if self.durable {
-            sync_dir(&tmp)?;
-        }
-        let fin = kf_root.join(kf_dir_name(id));
-        if fin.exists() {
-            // left by a crash after rename but before the log append: not committed
-            fs::remove_dir_all(&fin).map_err(io_err(&fin))?;
-        }
-        fs::rename(&tmp, &fin).map_err(io_err(&fin))?;
-        if self.durable {
-            sync_dir(&kf_root)?;
-        }
         let meta = KeyframeMeta {
             id,
             node,
@@ -576,20 +792,19 @@ impl KeyframeStore {
             has_confidence: confidence.is_some(),
         };
         let record = encode_record(&meta, &embedding)?;
-        let lpath = self.root.join(LOG_FILE);
-        let mut log = open_append(&lpath)?;
-        let before = log.metadata().map_err(io_err(&lpath))?.len();
-        let durable = self.durable;
-        let res = log
-            .write_all(&record)
-            .and_then(|_| if durable { log.sync_data() } else { Ok(()) });
-        if let Err(e) = res {
-            // never leave a torn record behind in a live store
-            let _ = log.set_len(before);
-            return Err(MemoryError::Io {
-                path: lpath,
-                source: e,
-            });
+        let files = Arc::new(PendingFiles {
+            image,
+            depth,
+            confidence,
+        });
+        match &self.writer {
+            None => commit_keyframe(&self.root, id, &files, &record, self.durable)?,
+            Some(w) => w.send(Job::Keyframe {
+                id,
+                files,
+                record,
+                durable: self.durable,
+            })?,
         }
         self.quantized.push(&embedding);
         self.embeddings.extend_from_slice(&embedding);
@@ -604,6 +819,7 @@ impl KeyframeStore {
     /// `len >= self.len()` does nothing.
     pub fn truncate(&mut self, len: usize) -> Result<()> {
         self.check_writable()?;
+        self.flush()?;
         if len >= self.keyframes.len() {
             return Ok(());
         }
@@ -672,7 +888,14 @@ impl KeyframeStore {
         })?;
         // a read-only store keeps the transforms in RAM only (a reader applying a snapshot)
         if !self.read_only {
-            write_atomic(&self.root.join(NODES_FILE), &json, self.durable)?;
+            match &self.writer {
+                // in queue order after the keyframes inserted so far
+                Some(w) => w.send(Job::Nodes {
+                    json,
+                    durable: self.durable,
+                })?,
+                None => write_atomic(&self.root.join(NODES_FILE), &json, self.durable)?,
+            }
         }
         self.nodes = nodes;
         self.node_epoch += 1;
@@ -705,11 +928,17 @@ impl KeyframeStore {
 
     /// Loads a keyframe's image from disk.
     pub fn load_image(&self, id: KeyframeId) -> Result<RgbImage> {
+        if let Some(p) = self.pending_files(id) {
+            return Ok(p.image.clone());
+        }
         read_png_rgb(&self.kf_path(id, "image.png")?)
     }
 
     /// Loads a keyframe's depth from disk (NaN = invalid).
     pub fn load_depth(&self, id: KeyframeId) -> Result<FloatImage> {
+        if let Some(p) = self.pending_files(id) {
+            return Ok(p.depth.clone());
+        }
         read_float_image(&self.kf_path(id, "depth.f32")?)
     }
 
@@ -718,7 +947,66 @@ impl KeyframeStore {
         if !self.keyframe(id)?.has_confidence {
             return Ok(None);
         }
+        if let Some(p) = self.pending_files(id) {
+            return Ok(p.confidence.clone());
+        }
         read_float_image(&self.kf_path(id, "confidence.f32")?).map(Some)
+    }
+
+    fn pending_files(&self, id: KeyframeId) -> Option<Arc<PendingFiles>> {
+        let w = self.writer.as_ref()?;
+        lock_state(&w.shared).pending.get(&id).cloned()
+    }
+
+    /// Moves the file writes of [`Self::insert`] to a background thread (`true`) or back
+    /// (`false`, after a flush); see the module docs. Read-only stores never write.
+    pub fn set_background_writes(&mut self, on: bool) -> Result<()> {
+        self.check_writable()?;
+        match (on, self.writer.is_some()) {
+            (true, false) => self.writer = Some(Writer::spawn(self.root.clone())?),
+            (false, true) => {
+                self.flush()?;
+                self.writer = None;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Whether inserts write in the background.
+    pub fn background_writes(&self) -> bool {
+        self.writer.is_some()
+    }
+
+    /// Waits until every inserted keyframe is committed on disk. Errors if a background write
+    /// failed (and keeps failing: the keyframes after it exist only in RAM, so this store must not
+    /// be used as if they were stored; reopen the folder to get the committed prefix). A no-op
+    /// without background writes.
+    pub fn flush(&self) -> Result<()> {
+        match &self.writer {
+            Some(w) => w.flush(),
+            None => Ok(()),
+        }
+    }
+
+    /// Writes queued for the background writer and not finished yet (0 without background
+    /// writes): a caller can commit its own state without waiting once this is 0.
+    pub fn queued_writes(&self) -> usize {
+        self.writer
+            .as_ref()
+            .map_or(0, |w| lock_state(&w.shared).outstanding)
+    }
+
+    /// Keyframes the background writer committed so far and the milliseconds it spent on them
+    /// (`(0, 0.0)` without background writes).
+    pub fn background_stats(&self) -> (usize, f64) {
+        match &self.writer {
+            Some(w) => {
+                let st = lock_state(&w.shared);
+                (st.written, st.busy_ms)
+            }
+            None => (0, 0.0),
+        }
     }
 
     /// Keyframes whose cosine with the query is at least `best - (1 - ratio)|best|`, with their
