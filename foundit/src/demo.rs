@@ -187,6 +187,7 @@ fn mean_timing(t: &[SubmapTiming]) -> SubmapTiming {
         places_regions: t.iter().map(|x| x.places_regions).sum::<f64>() / n,
         encoder: t.iter().map(|x| x.encoder).sum::<f64>() / n,
         persist: t.iter().map(|x| x.persist).sum::<f64>() / n,
+        keyframe_writes: t.iter().map(|x| x.keyframe_writes).sum::<f64>() / n,
     }
 }
 

@@ -155,9 +155,15 @@ pub struct SubmapTiming {
     /// Image-encoder inference for the submap's keyframes (model time, like `gfm`).
     #[serde(default)]
     pub encoder: f64,
-    /// Saving the map state after the submap ([`Mapper::save`]).
+    /// Saving the map state after the submap ([`Mapper::save`]), including the wait for the
+    /// keyframe store's background writes.
     #[serde(default)]
     pub persist: f64,
+    /// Time the keyframe store's background writer spent committing this submap's keyframes
+    /// (PNG encoding, raw depth and confidence, fsyncs). It runs beside mapping, not on the
+    /// mapping thread; the part mapping waits for is in `persist`.
+    #[serde(default)]
+    pub keyframe_writes: f64,
 }
 
 /// The overlap-relevant data of one keyframe: per grid pixel its camera point and confidence, its
@@ -357,6 +363,8 @@ pub struct Mapper {
     last_samples: Option<FrameSamples>,
     keyframes: Vec<KeyframeRecord>,
     timings: Vec<SubmapTiming>,
+    /// Background-writer milliseconds already attributed to earlier submaps.
+    writer_ms_seen: f64,
     dim: usize,
     source: serde_json::Value,
     finished: bool,
@@ -471,7 +479,10 @@ impl Mapper {
             )));
         }
         let lock = WriterLock::acquire(dir)?;
-        let store = memory::KeyframeStore::create(dir.join("keyframes"), dim)?;
+        let mut store = memory::KeyframeStore::create(dir.join("keyframes"), dim)?;
+        // Keyframe files are written by the store's background thread; `save` flushes them
+        // before `map.json`, the commit point, refers to them.
+        store.set_background_writes(true)?;
         let memory = memory::ObjectMemory::new(store, config.memory);
         let places = PlacesLayer::new(config.places.clone())?;
         let mapper = Self {
@@ -489,6 +500,7 @@ impl Mapper {
             last_samples: None,
             keyframes: Vec::new(),
             timings: Vec::new(),
+            writer_ms_seen: 0.0,
             dim,
             source: serde_json::Value::Null,
             finished: false,
@@ -587,6 +599,7 @@ impl Mapper {
         }
         if !read_only {
             store.truncate(file.keyframes.len())?;
+            store.set_background_writes(true)?;
         }
         for (i, k) in file.keyframes.iter().enumerate() {
             if k.memory_id as usize != i || k.submap >= file.submaps.len() {
@@ -642,6 +655,7 @@ impl Mapper {
             last_samples: file.last_samples,
             keyframes: file.keyframes,
             timings: file.timings,
+            writer_ms_seen: 0.0,
             dim: file.dim,
             source: file.source,
             finished: file.finished,
@@ -657,6 +671,8 @@ impl Mapper {
             return Err(PipelineError::ReadOnly(self.root.display().to_string()));
         }
         let t = Instant::now();
+        // Every keyframe that map.json will list is on disk first.
+        self.memory.store().flush()?;
         let io = |p: &Path| {
             let path = p.display().to_string();
             move |source| PipelineError::Io { path, source }
@@ -772,8 +788,12 @@ impl Mapper {
 
     /// Records the save time of the last submap (see [`SubmapTiming::persist`]).
     pub fn record_persist_ms(&mut self, ms: f64) {
+        let (_, busy) = self.memory.store().background_stats();
+        let writes = (busy - self.writer_ms_seen).max(0.0);
+        self.writer_ms_seen = busy;
         if let Some(t) = self.timings.last_mut() {
             t.persist = ms;
+            t.keyframe_writes = writes;
         }
     }
 
@@ -970,30 +990,26 @@ impl Mapper {
         let changed = self.optimize()?;
         let t1 = Instant::now();
 
-        // 3. Object visual memory.
-        for (i, kf) in input.keyframes.iter().enumerate() {
-            if i == 0 && input.shares_first {
+        // 3. Object visual memory (the keyframes' images move into the store).
+        let (gfm_ms, encoder_ms, shares_first) =
+            (input.gfm_ms, input.encoder_ms, input.shares_first);
+        for (i, kf) in input.keyframes.into_iter().enumerate() {
+            if i == 0 && shares_first {
                 continue;
             }
-            let depth = memory::FloatImage::new(
-                kf.intrinsics.width,
-                kf.intrinsics.height,
-                kf.depth.clone(),
-            )?;
-            let conf = memory::FloatImage::new(
-                kf.intrinsics.width,
-                kf.intrinsics.height,
-                kf.confidence.clone(),
-            )?;
+            let depth =
+                memory::FloatImage::new(kf.intrinsics.width, kf.intrinsics.height, kf.depth)?;
+            let conf =
+                memory::FloatImage::new(kf.intrinsics.width, kf.intrinsics.height, kf.confidence)?;
             let id = self.memory.store_mut().insert(memory::NewKeyframe {
-                image: kf.rgb.clone(),
+                image: kf.rgb,
                 depth,
                 confidence: Some(conf),
                 intrinsics: kf.intrinsics,
                 node: s as u64,
                 node_from_camera: kf.submap_from_camera,
                 confidence_threshold: Some(object_thr),
-                embedding: kf.embedding.clone(),
+                embedding: kf.embedding,
             })?;
             let gt_pose = kf.gt_world_from_camera.map(|p| {
                 let q = p.rotation.quaternion();
@@ -1044,12 +1060,13 @@ impl Mapper {
         }
         let t3 = Instant::now();
         let timing = SubmapTiming {
-            gfm: input.gfm_ms,
+            gfm: gfm_ms,
             geometric_mapping: (t1 - t0).as_secs_f64() * 1e3,
             object_memory: (t2 - t1).as_secs_f64() * 1e3,
             places_regions: (t3 - t2).as_secs_f64() * 1e3,
-            encoder: input.encoder_ms,
+            encoder: encoder_ms,
             persist: 0.0,
+            keyframe_writes: 0.0,
         };
         self.timings.push(timing);
         Ok(timing)

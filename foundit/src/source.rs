@@ -5,7 +5,9 @@
 //! (a GFM, the simulator's GFM oracle, or a posed RGB-D dataset's own depth and poses) and embeds
 //! keyframe images. [`drive`] runs keyframe selection (pyramidal Lucas-Kanade, DESIGN.md
 //! "Geometric mapping") and batching (16 new keyframes + the overlap frame), adds each submap to
-//! the mapper and saves the map after each one.
+//! the mapper and saves the map after each one, once the keyframe store's background writer has
+//! written its keyframes (checked between frames; at the latest when the next batch's geometry is
+//! done, and at the end), so those writes overlap with reading, tracking and the GFM.
 //!
 //! **Resuming.** The map folder is the state. A mapper reopened with [`Mapper::open`] knows the
 //! frame index of its last keyframe (the next submap's overlap frame); [`drive`] restarts the
@@ -180,6 +182,8 @@ pub fn drive(
     let stride = config.keyframes.frame_stride.max(1);
     let mut overlap: Option<SourceFrame> = None;
     let mut pending: Vec<SourceFrame> = Vec::new();
+    // A submap added but not saved yet (see the module docs).
+    let mut unsaved = false;
     let mut next = 0usize;
     if let Some(last) = mapper.keyframes().last() {
         let index = last.frame_index;
@@ -202,7 +206,13 @@ pub fn drive(
             submaps: mapper.submap_count(),
         };
         if stop(&now) {
-            return finish(mapper, stats, start, false);
+            return finish(mapper, models, stats, start, false);
+        }
+        // Commit the last submap as soon as its keyframe files are written (a live reader sees it
+        // at once); at the latest, the next submap's batch commits it.
+        if unsaved && mapper.memory().store().queued_writes() == 0 {
+            commit(mapper, models)?;
+            unsaved = false;
         }
         let t = Instant::now();
         let Some(frame) = source.frame(next)? else {
@@ -227,36 +237,80 @@ pub fn drive(
         stats.keyframes += 1;
         pending.push(frame);
         if pending.len() >= size {
-            emit(mapper, source, models, &mut overlap, &mut pending)?;
+            emit_or_save(
+                mapper,
+                source,
+                models,
+                &mut overlap,
+                &mut pending,
+                &mut unsaved,
+            )?;
             stats.submaps += 1;
         }
     }
     if !pending.is_empty() {
-        emit(mapper, source, models, &mut overlap, &mut pending)?;
+        emit_or_save(
+            mapper,
+            source,
+            models,
+            &mut overlap,
+            &mut pending,
+            &mut unsaved,
+        )?;
         stats.submaps += 1;
     }
-    finish(mapper, stats, start, true)
+    finish(mapper, models, stats, start, true)
 }
 
 fn finish(
     mapper: &mut Mapper,
+    models: &dyn Models,
     mut stats: DriveStats,
     start: Instant,
     finished: bool,
 ) -> Result<DriveStats> {
     mapper.set_finished(finished);
-    mapper.save()?;
+    commit(mapper, models)?;
     stats.wall_s = start.elapsed().as_secs_f64();
     Ok(stats)
 }
 
-/// Builds the submap `overlap + pending`, adds it, closes loops and saves the map.
+/// Saves the map (after the models' own state) and records the time with the last submap.
+fn commit(mapper: &mut Mapper, models: &dyn Models) -> Result<()> {
+    let t = Instant::now();
+    models.checkpoint()?;
+    let ms = mapper.save()? + t.elapsed().as_secs_f64() * 1e3;
+    mapper.record_persist_ms(ms);
+    Ok(())
+}
+
+/// [`emit`]; when it fails, the previous submap (added, not saved yet) is still saved.
+fn emit_or_save(
+    mapper: &mut Mapper,
+    source: &mut dyn FrameSource,
+    models: &dyn Models,
+    overlap: &mut Option<SourceFrame>,
+    pending: &mut Vec<SourceFrame>,
+    unsaved: &mut bool,
+) -> Result<()> {
+    let r = emit(mapper, source, models, overlap, pending, unsaved);
+    if r.is_err() && *unsaved {
+        // best effort: the error being reported matters more than a failure to save
+        let _ = commit(mapper, models);
+        *unsaved = false;
+    }
+    r
+}
+
+/// Builds the submap `overlap + pending` (after saving the previous one, once this batch's
+/// geometry is done), adds it and closes loops; the caller saves it later.
 fn emit(
     mapper: &mut Mapper,
     source: &mut dyn FrameSource,
     models: &dyn Models,
     overlap: &mut Option<SourceFrame>,
     pending: &mut Vec<SourceFrame>,
+    unsaved: &mut bool,
 ) -> Result<()> {
     let shares_first = overlap.is_some();
     let mut batch: Vec<SourceFrame> = Vec::with_capacity(pending.len() + 1);
@@ -266,6 +320,13 @@ fn emit(
     let t = Instant::now();
     let geometry = models.geometry(&batch, s)?;
     let gfm_ms = t.elapsed().as_secs_f64() * 1e3;
+    // The previous submap is committed now rather than right after it was added: the keyframe
+    // store wrote its files in the background while this batch was read and the GFM ran, so the
+    // save does not wait for them. An interruption before this point redoes that submap.
+    if *unsaved {
+        commit(mapper, models)?;
+        *unsaved = false;
+    }
     if geometry.len() != batch.len() {
         return Err(PipelineError::Input(format!(
             "the geometry model returned {} frames for a submap of {}",
@@ -302,10 +363,7 @@ fn emit(
         encoder_ms,
     })?;
     close_loops(mapper, source, models, &batch, s)?;
-    let t = Instant::now();
-    models.checkpoint()?;
-    let ms = mapper.save()? + t.elapsed().as_secs_f64() * 1e3;
-    mapper.record_persist_ms(ms);
+    *unsaved = true;
     *overlap = batch.pop();
     Ok(())
 }
