@@ -190,17 +190,45 @@ pub(crate) fn propagate_adj(
     kappas: &[f64],
     params: &PropagationParams,
 ) -> Result<Propagated, RegionsError> {
+    let mut out = propagate_many_adj(adj, &[scores], kappas, params)?;
+    out.pop().ok_or(RegionsError::LengthMismatch {
+        what: "scores",
+        expected: 1,
+        got: 0,
+    })
+}
+
+/// [`propagate_adj`] of several score vectors with the same confidences in the same sweeps: the
+/// weights `alpha_i` depend only on `kappa` and the graph, so the vectors share them and each
+/// neighbour list is read once per sweep for all of them (values interleaved per node). Each
+/// vector stops at its own tolerance and is updated in the same order as alone, so the results
+/// are bit-identical to separate calls.
+pub(crate) fn propagate_many_adj(
+    adj: &Adjacency,
+    vectors: &[&[f64]],
+    kappas: &[f64],
+    params: &PropagationParams,
+) -> Result<Vec<Propagated>, RegionsError> {
     let n = adj.bound();
-    for (what, len) in [("scores", scores.len()), ("kappas", kappas.len())] {
-        if len != n {
+    for v in vectors {
+        if v.len() != n {
             return Err(RegionsError::LengthMismatch {
-                what,
+                what: "scores",
                 expected: n,
-                got: len,
+                got: v.len(),
             });
         }
     }
-    check_finite("scores", scores)?;
+    if kappas.len() != n {
+        return Err(RegionsError::LengthMismatch {
+            what: "kappas",
+            expected: n,
+            got: kappas.len(),
+        });
+    }
+    for v in vectors {
+        check_finite("scores", v)?;
+    }
     check_kappas(kappas)?;
     if !(params.tol.is_finite() && params.tol >= 0.0) {
         return Err(RegionsError::InvalidParameter {
@@ -225,14 +253,28 @@ pub(crate) fn propagate_adj(
                 .collect(),
         ),
     };
-    let (lo, hi) = (0..n)
-        .filter(|&i| adj.present[i])
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), i| {
-            (a.min(scores[i]), b.max(scores[i]))
-        });
-    let mut x = scores.to_vec();
-    // Per node: alpha s (fixed part) and (1 - alpha) / deg (neighbour factor); alpha = 1 nodes skip.
-    let mut fixed = vec![0.0; n];
+    let m = vectors.len();
+    // Per vector: the range [min s, max s] over present nodes.
+    let bounds: Vec<(f64, f64)> = vectors
+        .iter()
+        .map(|v| {
+            (0..n)
+                .filter(|&i| adj.present[i])
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), i| {
+                    (a.min(v[i]), b.max(v[i]))
+                })
+        })
+        .collect();
+    // Interleaved values: x[j * m + v].
+    let mut x = vec![0.0; n * m];
+    for (v, vec) in vectors.iter().enumerate() {
+        for j in 0..n {
+            x[j * m + v] = vec[j];
+        }
+    }
+    // Per node: alpha s (fixed part, per vector) and (1 - alpha) / deg (neighbour factor);
+    // alpha = 1 nodes skip.
+    let mut fixed = vec![0.0; n * m];
     let mut factor = vec![0.0; n];
     let mut active = Vec::with_capacity(n);
     for i in 0..n {
@@ -247,43 +289,114 @@ pub(crate) fn propagate_adj(
             1.0
         };
         if alpha < 1.0 {
-            fixed[i] = alpha * scores[i];
+            for (v, vec) in vectors.iter().enumerate() {
+                fixed[i * m + v] = alpha * vec[i];
+            }
             factor[i] = (1.0 - alpha) / deg;
             active.push(i);
         }
     }
-    let range = hi - lo;
-    if range <= 0.0 || active.is_empty() {
-        return Ok(Propagated {
-            values: x,
-            lambda,
-            sweeps: 0,
-            converged: true,
-        });
-    }
-    let stop = params.tol * range;
-    let mut sweeps = 0;
-    let mut converged = false;
-    while sweeps < params.max_sweeps {
-        sweeps += 1;
-        let mut change = 0.0f64;
+    let mut done: Vec<bool> = bounds
+        .iter()
+        .map(|(lo, hi)| hi - lo <= 0.0 || active.is_empty())
+        .collect();
+    let stop: Vec<f64> = bounds
+        .iter()
+        .map(|(lo, hi)| params.tol * (hi - lo))
+        .collect();
+    let mut sweeps = vec![0usize; m];
+    let mut converged: Vec<bool> = done.clone();
+    let mut sweep = 0;
+    let mut change = vec![0.0f64; m];
+    while sweep < params.max_sweeps && done.iter().any(|d| !d) {
+        sweep += 1;
+        change.iter_mut().for_each(|c| *c = 0.0);
         for &i in &active {
-            let sum: f64 = adj.neighbors(i).iter().map(|&j| x[j]).sum();
-            let gs = fixed[i] + factor[i] * sum;
-            let step = gs - x[i];
-            change = change.max(step.abs());
-            // over-relaxed, projected back onto [min s, max s] (which holds the fixed point)
-            x[i] = (x[i] + OMEGA * step).clamp(lo, hi);
+            let nb = adj.neighbors(i);
+            for v in 0..m {
+                if done[v] {
+                    continue;
+                }
+                let sum: f64 = nb.iter().map(|&j| x[j * m + v]).sum();
+                let gs = fixed[i * m + v] + factor[i] * sum;
+                let xi = x[i * m + v];
+                let step = gs - xi;
+                change[v] = change[v].max(step.abs());
+                // over-relaxed, projected back onto [min s, max s] (which holds the fixed point)
+                x[i * m + v] = (xi + OMEGA * step).clamp(bounds[v].0, bounds[v].1);
+            }
         }
-        if change <= stop {
-            converged = true;
-            break;
+        for v in 0..m {
+            if done[v] {
+                continue;
+            }
+            sweeps[v] = sweep;
+            if change[v] <= stop[v] {
+                converged[v] = true;
+                done[v] = true;
+            }
         }
     }
-    Ok(Propagated {
-        values: x,
-        lambda,
-        sweeps,
-        converged,
-    })
+    Ok((0..m)
+        .map(|v| Propagated {
+            values: (0..n).map(|j| x[j * m + v]).collect(),
+            lambda,
+            sweeps: sweeps[v],
+            converged: converged[v],
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use petgraph::graph::UnGraph;
+
+    /// A 30 x 30 grid with deterministic pseudo-random scores and confidences.
+    fn grid() -> (Adjacency, Vec<f64>, Vec<f64>, Vec<f64>) {
+        let side = 30usize;
+        let mut g = UnGraph::<(), ()>::new_undirected();
+        let nodes: Vec<_> = (0..side * side).map(|_| g.add_node(())).collect();
+        for r in 0..side {
+            for c in 0..side {
+                let i = r * side + c;
+                if c + 1 < side {
+                    g.add_edge(nodes[i], nodes[i + 1], ());
+                }
+                if r + 1 < side {
+                    g.add_edge(nodes[i], nodes[i + side], ());
+                }
+            }
+        }
+        let n = side * side;
+        let h = |i: usize, k: f64| ((i as f64 * 0.7548 + k).sin() * 43758.5453).fract().abs();
+        let kappas: Vec<f64> = (0..n)
+            .map(|i| if i % 13 == 0 { 0.0 } else { 50.0 + 900.0 * h(i, 1.0) })
+            .collect();
+        let a: Vec<f64> = (0..n).map(|i| kappas[i] * (h(i, 2.0) - 0.3)).collect();
+        let b: Vec<f64> = (0..n).map(|i| kappas[i] * h(i, 3.0)).collect();
+        (Adjacency::from_graph(&g), a, b, kappas)
+    }
+
+    #[test]
+    fn joint_propagation_equals_separate_runs_bit_for_bit() {
+        let (adj, a, b, kappas) = grid();
+        let params = PropagationParams::default();
+        let both = propagate_many_adj(&adj, &[&a, &b, &kappas], &kappas, &params).unwrap();
+        for (vec, joint) in [&a, &b, &kappas].into_iter().zip(&both) {
+            let alone = propagate_adj(&adj, vec, &kappas, &params).unwrap();
+            assert_eq!(alone.sweeps, joint.sweeps);
+            assert_eq!(alone.converged, joint.converged);
+            assert!(alone.sweeps > 1);
+            for (x, y) in alone.values.iter().zip(&joint.values) {
+                assert_eq!(x.to_bits(), y.to_bits());
+            }
+        }
+        // A constant vector needs no sweep, beside ones that do.
+        let flat = vec![2.5; a.len()];
+        let r = propagate_many_adj(&adj, &[&flat, &a], &kappas, &params).unwrap();
+        assert_eq!(r[0].sweeps, 0);
+        assert_eq!(r[0].values, flat);
+        assert!(r[1].sweeps > 1);
+    }
 }

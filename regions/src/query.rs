@@ -7,6 +7,7 @@ use crate::error::{RegionsError, check_finite};
 use crate::gmm::{GmmParams, Split, gmm_split_with};
 use crate::propagate::{
     Propagated, PropagationParams, check_kappas, dot, normalized_query, propagate_adj,
+    propagate_many_adj,
 };
 
 /// Default minimum region size, in places. The paper gives no value; with 0.5 m tiles three places
@@ -237,11 +238,26 @@ where
             why: "must be in (0, 1]",
         });
     }
-    let propagated = propagate_adj(&adj, &scores, &kappas, &params.propagation)?;
-    let (values, informed) = match params.scoring {
-        Scoring::Kappa => (propagated.values.clone(), adj.present.clone()),
+    let (propagated, pk) = match params.scoring {
+        Scoring::Kappa => (
+            propagate_adj(&adj, &scores, &kappas, &params.propagation)?,
+            None,
+        ),
         Scoring::ConfidenceWeighted => {
-            let pk = propagate_adj(&adj, &kappas, &kappas, &params.propagation)?.values;
+            // P s and P kappa in the same sweeps
+            let mut both =
+                propagate_many_adj(&adj, &[&scores, &kappas], &kappas, &params.propagation)?;
+            let pk = both.pop().map(|p| p.values);
+            let ps = both.pop().ok_or(RegionsError::LengthMismatch {
+                what: "scores",
+                expected: 2,
+                got: 0,
+            })?;
+            (ps, pk)
+        }
+    };
+    let (values, informed) = match (params.scoring, pk) {
+        (Scoring::ConfidenceWeighted, Some(pk)) => {
             let informed: Vec<bool> = (0..n).map(|i| adj.present[i] && pk[i] > 0.0).collect();
             let v = (0..n)
                 .map(|i| {
@@ -254,6 +270,7 @@ where
                 .collect();
             (v, informed)
         }
+        _ => (propagated.values.clone(), adj.present.clone()),
     };
     check_finite("split values", &values)?;
     let mut data: Vec<f64> = (0..n).filter(|&i| informed[i]).map(|i| values[i]).collect();
