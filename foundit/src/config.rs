@@ -160,12 +160,11 @@ impl Default for Config {
             graph: GraphConfig::default(),
             places: places::Params::default(),
             regions: regions::Params::default(),
-            // The memory's own defaults, with a longer candidate walk: keyframes are taken every
-            // ~50 px of flow, so a small object is often out of the top two or three candidates
-            // (which see it too small or too far to segment); four empty candidates in a row and a
-            // similarity cutoff at 0.8 of the best keep queries fast and find those objects.
+            // The memory's own defaults (its patient walk: 20 distinct empty views, 64 calls), with
+            // the similarity cutoff at 0.8 of the best: keyframes are taken every ~50 px of flow,
+            // so a small object is often far down the candidates (which see it too small or too far
+            // to segment at the top).
             memory: memory::QueryConfig {
-                max_consecutive_empty: 4,
                 min_score_ratio: 0.8,
                 ..memory::QueryConfig::default()
             },

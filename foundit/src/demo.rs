@@ -67,10 +67,17 @@ pub struct QueryReport {
 /// Room metrics (HOV-SG protocol) of the closed-set partition, and open-vocabulary region queries.
 #[derive(Debug, Clone, Serialize)]
 pub struct RoomReport {
-    /// Mean best share of predicted rooms.
+    /// Mean best share of predicted rooms (HOV-SG), each room densely covering the floor mask
+    /// (the paper's adaptation (b): every floor cell within 1.5 m of a place takes the room of its
+    /// nearest place, `regions::metrics::fill_floor`).
     pub precision: f64,
-    /// Mean best share of ground-truth rooms.
+    /// Mean best share of ground-truth rooms, as `precision`.
     pub recall: f64,
+    /// Precision with each room as its places' tiles only (no dense coverage).
+    pub tiles_precision: f64,
+    /// Recall with each room as its places' tiles only (capped by the traversable share of the
+    /// floor).
+    pub tiles_recall: f64,
     /// Predicted rooms.
     pub predicted_rooms: usize,
     /// Ground-truth rooms.
@@ -373,13 +380,33 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         }
         pts
     };
-    let pred_rooms: Vec<Vec<[f64; 3]>> = partition
+    let tile_rooms: Vec<Vec<[f64; 3]>> = partition
         .rooms
         .iter()
         .map(|r| place_cloud(&r.places))
         .collect();
     let gt_rooms_pts = sim::export::room_points(&world, 0.05);
     let gt_rooms: Vec<Vec<[f64; 3]>> = gt_rooms_pts.iter().map(|r| r.points.clone()).collect();
+    let tile_scores = regions::region_precision_recall(&tile_rooms, &gt_rooms)?;
+    // Dense coverage of the floor mask (HOV-SG's evaluation area) by nearest place.
+    let floor: Vec<[f64; 3]> = gt_rooms.iter().flatten().copied().collect();
+    let centres: Vec<Vec<[f64; 3]>> = partition
+        .rooms
+        .iter()
+        .map(|r| {
+            r.places
+                .iter()
+                .filter_map(|&n| {
+                    g.node_weight(petgraph::stable_graph::NodeIndex::new(n))
+                        .map(|p| {
+                            let c = align.apply(&p.centre);
+                            [c.x, c.y, c.z]
+                        })
+                })
+                .collect()
+        })
+        .collect();
+    let pred_rooms = regions::metrics::fill_floor(&centres, &floor, 1.5)?;
     let scores = regions::region_precision_recall(&pred_rooms, &gt_rooms)?;
     // Open-vocabulary region queries: which ground-truth rooms do the regions cover?
     let mut region_queries = BTreeMap::new();
@@ -412,6 +439,8 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
     let rooms = RoomReport {
         precision: scores.precision,
         recall: scores.recall,
+        tiles_precision: tile_scores.precision,
+        tiles_recall: tile_scores.recall,
         predicted_rooms: pred_rooms.len(),
         gt_rooms: gt_rooms.len(),
         region_queries,
