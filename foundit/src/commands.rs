@@ -161,10 +161,7 @@ impl LabelSource {
             LabelChoice::Minilm => Labels::MiniLm(Box::new(match &self.minilm_dir {
                 Some(d) => MiniLmLabels::from_dir(d)?,
                 None => {
-                    let py = self
-                        .python
-                        .clone()
-                        .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
+                    let py = self.python.clone().unwrap_or_else(default_python);
                     MiniLmLabels::from_python(&py).map_err(|e| {
                         PipelineError::Input(format!(
                             "locating MiniLM through {} ({e}); run ./setup.sh, or pass \
@@ -176,6 +173,21 @@ impl LabelSource {
             })),
         })
     }
+}
+
+/// The Python whose site-packages hold MiniLM when none is given: `FOUNDIT_PYTHON`, else
+/// `.venv/bin/python` of the working directory, else that of the workspace this binary was built
+/// in (so `foundit demo` works from any directory after `./setup.sh`).
+pub fn default_python() -> PathBuf {
+    if let Some(p) = std::env::var_os("FOUNDIT_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let local = PathBuf::from(".venv/bin/python");
+    if local.exists() {
+        return local;
+    }
+    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    if built.exists() { built } else { local }
 }
 
 /// The simulated world behind a model set.
