@@ -11,89 +11,20 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use nalgebra::{Matrix4, Point3, Vector3};
-use petgraph::visit::NodeIndexable;
-use places::{GroundPoint, KeyframeId, PlacesLayer, SubmapId, SubmapObservation};
+use nalgebra::Point3;
 use regions::metrics::{region_precision_recall, tiles_to_points};
-use regions::{Params, PartitionParams, PlaceStat, closed_set_partition};
-use sim::{
-    EncoderOracle, EncoderOracleParams, HashingEmbedder, Intrinsics, TrajectoryParams, World,
-    WorldParams, render,
-};
+use regions::{Params, PartitionParams, closed_set_partition};
+use sim::{EncoderOracle, EncoderOracleParams, HashingEmbedder, World};
 
-/// Keyframes rendered from the sim trajectory (every `len / KEYFRAMES`-th pose).
-const KEYFRAMES: usize = 400;
-/// Render scale of the default 518 x 294 camera.
-const RENDER_SCALE: f64 = 0.2;
+mod simmap;
+use simmap::SimMap;
 
-struct SimMap {
-    world: World,
-    layer: PlacesLayer,
-    stats: Vec<PlaceStat>,
-    oracle: EncoderOracle<HashingEmbedder>,
-}
-
-fn build() -> SimMap {
-    let world = World::generate(&WorldParams::default()).unwrap();
-    let poses = world.trajectory(&TrajectoryParams::default()).unwrap();
-    let k = Intrinsics::default().scaled(RENDER_SCALE);
-    let oracle = EncoderOracle::new(HashingEmbedder::default(), EncoderOracleParams::default());
-    let step = (poses.len() / KEYFRAMES).max(1);
-    let (mut ground, mut other, mut embeddings) = (Vec::new(), Vec::new(), Vec::new());
-    for (kf, pose) in poses.iter().step_by(step).enumerate() {
-        let frame = render(&world, &k, &pose.world_from_camera);
-        embeddings.push(oracle.image_embedding(&world, &frame, &pose.world_from_camera, kf as u64));
-        for v in 0..frame.height {
-            for u in 0..frame.width {
-                let i = frame.index(u, v);
-                let d = f64::from(frame.depth[i]);
-                if !d.is_finite() {
-                    continue;
-                }
-                let p = pose.world_from_camera * k.backproject(f64::from(u), f64::from(v), d);
-                if frame.ground[i] {
-                    ground.push(GroundPoint {
-                        position: p,
-                        keyframe: KeyframeId(kf as u64),
-                    });
-                } else {
-                    other.push(p);
-                }
-            }
-        }
-    }
-    let mut layer = PlacesLayer::new(places::Params::default()).unwrap();
-    let obs = SubmapObservation {
-        ground: &ground,
-        other: &other,
-        world_from_submap: Matrix4::identity(),
-        up_hint: Some(Vector3::z()),
-    };
-    layer.integrate_submap(SubmapId(0), &obs).unwrap();
-    let g = layer.graph();
-    let dim = embeddings[0].len();
-    let stats = (0..g.node_bound())
-        .map(|i| {
-            let n = petgraph::graph::NodeIndex::new(i);
-            match g.node_weight(n) {
-                Some(place) => {
-                    let mut s = vmf::VmfStats::new(dim);
-                    for kc in &place.keyframes {
-                        s.push(&embeddings[kc.keyframe.0 as usize]).unwrap();
-                    }
-                    let c = place.centre;
-                    PlaceStat::from_stats(&s, [c.x, c.y, c.z]).unwrap()
-                }
-                None => PlaceStat::new(vec![0.0; dim], 0.0, [0.0; 3]),
-            }
-        })
-        .collect();
-    SimMap {
-        world,
-        layer,
-        stats,
-        oracle,
-    }
+/// The default world (seed 0) with the sim's hashing label embedder.
+fn build() -> SimMap<HashingEmbedder> {
+    simmap::build(
+        0,
+        EncoderOracle::new(HashingEmbedder::default(), EncoderOracleParams::default()),
+    )
 }
 
 fn gt_room(world: &World, p: &Point3<f64>) -> Option<u16> {
