@@ -371,7 +371,13 @@ mod tests {
         let n = side * side;
         let h = |i: usize, k: f64| ((i as f64 * 0.7548 + k).sin() * 43758.5453).fract().abs();
         let kappas: Vec<f64> = (0..n)
-            .map(|i| if i % 13 == 0 { 0.0 } else { 50.0 + 900.0 * h(i, 1.0) })
+            .map(|i| {
+                if i % 13 == 0 {
+                    0.0
+                } else {
+                    50.0 + 900.0 * h(i, 1.0)
+                }
+            })
             .collect();
         let a: Vec<f64> = (0..n).map(|i| kappas[i] * (h(i, 2.0) - 0.3)).collect();
         let b: Vec<f64> = (0..n).map(|i| kappas[i] * h(i, 3.0)).collect();
