@@ -8,7 +8,7 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use regions::gmm::{GmmParams, gmm_split_with};
-use regions::{Params, PropagationParams, louvain, propagate, query};
+use regions::{Params, PropagationParams, RegionIndex, louvain, propagate, query};
 
 fn bench_gmm(c: &mut Criterion) {
     use linfa::prelude::*;
@@ -62,6 +62,14 @@ fn bench_query(c: &mut Criterion) {
             })
         });
         if dim == 512 {
+            // The same query on a prepared index (adjacency, checks and P kappa done once).
+            let index = RegionIndex::new(&graph, &stats, &Params::default()).unwrap();
+            c.bench_function("query_10000_places_d512_prepared", |b| {
+                b.iter(|| index.query(black_box(&q)).unwrap())
+            });
+            c.bench_function("region_index_10000_places_d512", |b| {
+                b.iter(|| RegionIndex::new(black_box(&graph), &stats, &Params::default()).unwrap())
+            });
             let kappas: Vec<f64> = stats.iter().map(|s| s.kappa).collect();
             let scores: Vec<f64> = stats
                 .iter()

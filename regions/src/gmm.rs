@@ -283,42 +283,29 @@ pub fn gmm_em(data: &[f64], init: Mixture, params: &GmmParams) -> Result<Split, 
         let inv1 = 0.5 / mix.variances[1];
         let a0 = mix.weights[0].ln() - 0.5 * (LN_2PI + mix.variances[0].ln());
         let a1 = mix.weights[1].ln() - 0.5 * (LN_2PI + mix.variances[1].ln());
-        let (mut ll, mut r1s, mut r0s) = (0.0, 0.0, 0.0);
-        let (mut r0d, mut r1d, mut r0dd, mut r1dd) = (0.0, 0.0, 0.0, 0.0);
-        // sum_i ln(1 + e_i) with e_i in (0, 1]: accumulate the product of up to 64 factors in [1, 2]
-        // (< 2^64, no overflow) and take one logarithm per block.
-        let mut prod = 1.0f64;
-        for (idx, &x) in data.iter().enumerate() {
-            let d0 = x - m0;
-            let d1 = x - m1;
-            let l0 = a0 - d0 * d0 * inv0;
-            let l1 = a1 - d1 * d1 * inv1;
-            // r1 = 1 / (1 + exp(l0 - l1)); logsumexp = max + ln(1 + exp(-|l0 - l1|)).
-            let diff = l0 - l1;
-            let e = (-diff.abs()).exp();
-            let (r0, r1);
-            if diff > 0.0 {
-                r0 = 1.0 / (1.0 + e);
-                r1 = e * r0;
-                ll += l0;
-            } else {
-                r1 = 1.0 / (1.0 + e);
-                r0 = e * r1;
-                ll += l1;
+        // The E-step runs in LANES independent accumulators (so the loop vectorizes; the sums are
+        // reassociated, which moves results by rounding only). sum_i ln(1 + e_i) with e_i in
+        // (0, 1]: each lane multiplies up to 64 factors in [1, 2] (< 2^64, no overflow) and takes
+        // one logarithm per block.
+        let mut acc = Lanes::new();
+        let chunks = data.chunks_exact(LANES);
+        let tail = chunks.remainder();
+        for (c, block) in chunks.enumerate() {
+            for (k, &x) in block.iter().enumerate() {
+                acc.add(k, x, [m0, m1], [a0, a1], [inv0, inv1]);
             }
-            prod *= 1.0 + e;
-            if idx % 64 == 63 {
-                ll += prod.ln();
-                prod = 1.0;
+            if c % 64 == 63 {
+                acc.fold_products();
             }
-            r0s += r0;
-            r1s += r1;
-            r0d += r0 * d0;
-            r1d += r1 * d1;
-            r0dd += r0 * d0 * d0;
-            r1dd += r1 * d1 * d1;
         }
-        ll += prod.ln();
+        for (k, &x) in tail.iter().enumerate() {
+            acc.add(k, x, [m0, m1], [a0, a1], [inv0, inv1]);
+        }
+        acc.fold_products();
+        let ll = acc.ll.iter().sum::<f64>();
+        let (r0s, r1s) = (acc.r0.iter().sum::<f64>(), acc.r1.iter().sum::<f64>());
+        let (r0d, r1d) = (acc.r0d.iter().sum::<f64>(), acc.r1d.iter().sum::<f64>());
+        let (r0dd, r1dd) = (acc.r0dd.iter().sum::<f64>(), acc.r1dd.iter().sum::<f64>());
         let prev = lower;
         lower = ll / n;
         let n0 = r0s + eps10;
@@ -353,6 +340,114 @@ pub fn gmm_em(data: &[f64], init: Mixture, params: &GmmParams) -> Result<Split, 
         converged,
         kind: SplitKind::TwoComponents,
     })
+}
+
+/// Independent accumulators of the E-step (see [`gmm_em`]).
+const LANES: usize = 4;
+
+/// Per-lane sums of the fused E/M step.
+struct Lanes {
+    ll: [f64; LANES],
+    prod: [f64; LANES],
+    r0: [f64; LANES],
+    r1: [f64; LANES],
+    r0d: [f64; LANES],
+    r1d: [f64; LANES],
+    r0dd: [f64; LANES],
+    r1dd: [f64; LANES],
+}
+
+impl Lanes {
+    fn new() -> Self {
+        let z = [0.0; LANES];
+        Self {
+            ll: z,
+            prod: [1.0; LANES],
+            r0: z,
+            r1: z,
+            r0d: z,
+            r1d: z,
+            r0dd: z,
+            r1dd: z,
+        }
+    }
+
+    /// Adds sample `x` to lane `k`: log-densities `l_c = a_c - (x - m_c)^2 inv_c`, responsibilities
+    /// `r_1 = 1 / (1 + exp(l_0 - l_1))`, `logsumexp = max + ln(1 + exp(-|l_0 - l_1|))`; moments are
+    /// taken about the current means.
+    #[inline(always)]
+    fn add(&mut self, k: usize, x: f64, m: [f64; 2], a: [f64; 2], inv: [f64; 2]) {
+        let d0 = x - m[0];
+        let d1 = x - m[1];
+        let l0 = a[0] - d0 * d0 * inv[0];
+        let l1 = a[1] - d1 * d1 * inv[1];
+        let diff = l0 - l1;
+        let e = exp_nonpositive(-diff.abs());
+        let hi = 1.0 / (1.0 + e);
+        let lo = e * hi;
+        let first = diff > 0.0;
+        let (r0, r1) = if first { (hi, lo) } else { (lo, hi) };
+        self.ll[k] += if first { l0 } else { l1 };
+        self.prod[k] *= 1.0 + e;
+        self.r0[k] += r0;
+        self.r1[k] += r1;
+        self.r0d[k] += r0 * d0;
+        self.r1d[k] += r1 * d1;
+        self.r0dd[k] += r0 * d0 * d0;
+        self.r1dd[k] += r1 * d1 * d1;
+    }
+
+    /// Moves each lane's product of `1 + e` into its log-likelihood sum.
+    fn fold_products(&mut self) {
+        for (ll, prod) in self.ll.iter_mut().zip(&mut self.prod) {
+            *ll += prod.ln();
+            *prod = 1.0;
+        }
+    }
+}
+
+/// `exp(x)` for `x <= 0`, inline and branch-free (plain multiply-adds, so it vectorizes on any
+/// target), within a few ulp of the correctly rounded value for
+/// `x >= -708` and `0` below (where `exp(x) < 3.4e-308` only perturbs `1 + e` far below rounding).
+///
+/// Range reduction `x = k ln2 + r`, `|r| <= ln2 / 2` (Cody-Waite split of `ln2`), then
+/// `exp(r)` by its Taylor polynomial of degree 12 (remainder `< |r|^13 / 13! < 2e-16`), scaled by
+/// `2^k` built from the exponent bits.
+#[inline(always)]
+pub(crate) fn exp_nonpositive(x: f64) -> f64 {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    // ln 2 = LN2_HI + LN2_LO, LN2_HI with 32 trailing zero bits (fdlibm's split)
+    const LN2_HI: f64 = f64::from_bits(0x3FE6_2E42_FEE0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3DEA_39EF_3579_3C76);
+    // 1.5 * 2^52: adding it rounds to an integer in the low mantissa bits
+    const SHIFTER: f64 = 6_755_399_441_055_744.0;
+    let xc = x.max(-708.0);
+    let t = xc * LOG2E + SHIFTER;
+    let kf = t - SHIFTER;
+    // kf * LN2_HI is exact (LN2_HI has 32 trailing zero bits, |kf| <= 1022)
+    let r = (xc - kf * LN2_HI) - kf * LN2_LO;
+    // Taylor coefficients 1/j!, j = 12..0, Horner
+    let mut p = 1.0 / 479_001_600.0;
+    for c in [
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p * r + c;
+    }
+    // 2^k, k in [-1022, 0]
+    let k = kf as i64;
+    let scale = f64::from_bits(((k + 1023) as u64) << 52);
+    if x < -708.0 { 0.0 } else { p * scale }
 }
 
 /// The point between the means where `w_0 N(x; m_0, v_0) = w_1 N(x; m_1, v_1)` (see module docs).
@@ -401,6 +496,32 @@ pub fn equal_posterior_threshold(mix: &Mixture) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_exp_matches_std_within_a_few_ulp() {
+        // relative error bound 4e-16 (about 2 ulp) on a dense grid and at the ends
+        let mut worst = 0.0f64;
+        for i in 0..=200_000 {
+            let x = -708.0 * f64::from(i) / 200_000.0;
+            let (got, want) = (exp_nonpositive(x), x.exp());
+            worst = worst.max(((got - want) / want).abs());
+        }
+        for x in [
+            0.0,
+            -0.0,
+            -1e-300,
+            -0.5 * std::f64::consts::LN_2,
+            -1.0,
+            -707.999,
+        ] {
+            let (got, want) = (exp_nonpositive(x), f64::exp(x));
+            worst = worst.max(((got - want) / want).abs());
+        }
+        assert!(worst < 4e-16, "worst relative error {worst:e}");
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+        assert_eq!(exp_nonpositive(-709.0), 0.0);
+        assert_eq!(exp_nonpositive(f64::NEG_INFINITY), 0.0);
+    }
 
     #[test]
     fn empty_and_nan_are_errors() {

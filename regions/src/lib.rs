@@ -17,4 +17,6 @@ pub use gmm::{GmmParams, Mixture, Split, SplitKind, gmm_split, gmm_split_with};
 pub use louvain::{louvain, modularity};
 pub use metrics::{RegionScores, region_precision_recall};
 pub use propagate::{Propagated, PropagationParams, propagate, score};
-pub use query::{Params, PlaceStat, QueryOutcome, Region, Scoring, query, query_detailed};
+pub use query::{
+    Params, PlaceStat, QueryOutcome, Region, RegionIndex, Scoring, query, query_detailed,
+};

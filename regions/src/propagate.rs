@@ -253,80 +253,118 @@ pub(crate) fn propagate_many_adj(
                 .collect(),
         ),
     };
-    let m = vectors.len();
-    // Per vector: the range [min s, max s] over present nodes.
-    let bounds: Vec<(f64, f64)> = vectors
-        .iter()
-        .map(|v| {
-            (0..n)
-                .filter(|&i| adj.present[i])
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), i| {
-                    (a.min(v[i]), b.max(v[i]))
-                })
-        })
-        .collect();
-    // Interleaved values: x[j * m + v].
-    let mut x = vec![0.0; n * m];
-    for (v, vec) in vectors.iter().enumerate() {
-        for j in 0..n {
-            x[j * m + v] = vec[j];
-        }
-    }
-    // Per node: alpha s (fixed part, per vector) and (1 - alpha) / deg (neighbour factor);
-    // alpha = 1 nodes skip.
-    let mut fixed = vec![0.0; n * m];
-    let mut factor = vec![0.0; n];
-    let mut active = Vec::with_capacity(n);
-    for i in 0..n {
+    // Per node: alpha and the neighbour factor (1 - alpha) / deg. Nodes with alpha = 1 (isolated,
+    // or kappa + lambda deg = 0, see the module docs) keep their score and are not swept.
+    let mut rows = Vec::with_capacity(n);
+    for (i, &kappa) in kappas.iter().enumerate() {
         if !adj.present[i] {
             continue;
         }
         let deg = adj.degree(i) as f64;
-        let den = kappas[i] + lambda * deg;
+        let den = kappa + lambda * deg;
         let alpha = if den > 0.0 && deg > 0.0 {
-            kappas[i] / den
+            kappa / den
         } else {
             1.0
         };
         if alpha < 1.0 {
-            for (v, vec) in vectors.iter().enumerate() {
-                fixed[i * m + v] = alpha * vec[i];
-            }
-            factor[i] = (1.0 - alpha) / deg;
-            active.push(i);
+            rows.push((i, alpha, (1.0 - alpha) / deg));
         }
     }
-    let mut done: Vec<bool> = bounds
-        .iter()
-        .map(|(lo, hi)| hi - lo <= 0.0 || active.is_empty())
-        .collect();
-    let stop: Vec<f64> = bounds
-        .iter()
-        .map(|(lo, hi)| params.tol * (hi - lo))
-        .collect();
-    let mut sweeps = vec![0usize; m];
-    let mut converged: Vec<bool> = done.clone();
-    let mut sweep = 0;
-    let mut change = vec![0.0f64; m];
-    while sweep < params.max_sweeps && done.iter().any(|d| !d) {
-        sweep += 1;
-        change.iter_mut().for_each(|c| *c = 0.0);
-        for &i in &active {
-            let nb = adj.neighbors(i);
-            for v in 0..m {
-                if done[v] {
-                    continue;
-                }
-                let sum: f64 = nb.iter().map(|&j| x[j * m + v]).sum();
-                let gs = fixed[i * m + v] + factor[i] * sum;
-                let xi = x[i * m + v];
-                let step = gs - xi;
-                change[v] = change[v].max(step.abs());
-                // over-relaxed, projected back onto [min s, max s] (which holds the fixed point)
-                x[i * m + v] = (xi + OMEGA * step).clamp(bounds[v].0, bounds[v].1);
+    // Vectors are solved in groups of up to three, interleaved per node so that each neighbour
+    // row is read once per sweep for the whole group; the vectors do not interact, so grouping
+    // changes no value.
+    let mut out = Vec::with_capacity(vectors.len());
+    let mut rest = vectors;
+    while !rest.is_empty() {
+        let take = rest.len().min(3);
+        let (group, tail) = rest.split_at(take);
+        let solved = match take {
+            1 => solve::<1>(adj, group, &rows, params),
+            2 => solve::<2>(adj, group, &rows, params),
+            _ => solve::<3>(adj, group, &rows, params),
+        };
+        out.extend(
+            solved
+                .into_iter()
+                .map(|(values, sweeps, converged)| Propagated {
+                    values,
+                    lambda,
+                    sweeps,
+                    converged,
+                }),
+        );
+        rest = tail;
+    }
+    Ok(out)
+}
+
+/// SOR sweeps for `M` vectors at once (`group.len() == M`); `rows` = `(node, alpha,
+/// (1 - alpha) / deg)` of the nodes with `alpha < 1`, in index order. Returns per vector the
+/// values, the sweeps it ran and whether it met its tolerance.
+fn solve<const M: usize>(
+    adj: &Adjacency,
+    group: &[&[f64]],
+    rows: &[(usize, f64, f64)],
+    params: &PropagationParams,
+) -> Vec<(Vec<f64>, usize, bool)> {
+    let n = adj.bound();
+    // Per vector: the range [min s, max s] over present nodes, and the stopping change.
+    let mut lo = [f64::INFINITY; M];
+    let mut hi = [f64::NEG_INFINITY; M];
+    for (v, vec) in group.iter().enumerate() {
+        for (i, &x) in vec.iter().enumerate() {
+            if adj.present[i] {
+                lo[v] = lo[v].min(x);
+                hi[v] = hi[v].max(x);
             }
         }
-        for v in 0..m {
+    }
+    let stop: [f64; M] = std::array::from_fn(|v| params.tol * (hi[v] - lo[v]));
+    let mut x: Vec<[f64; M]> = (0..n)
+        .map(|i| std::array::from_fn(|v| group[v][i]))
+        .collect();
+    // Per active node: its index, neighbour factor and the fixed part alpha s of each vector.
+    let work: Vec<Work<M>> = rows
+        .iter()
+        .map(|&(i, alpha, factor)| Work {
+            node: i,
+            factor,
+            fixed: std::array::from_fn(|v| alpha * group[v][i]),
+        })
+        .collect();
+    let mut done: [bool; M] = std::array::from_fn(|v| hi[v] - lo[v] <= 0.0 || work.is_empty());
+    let mut converged = done;
+    let mut sweeps = [0usize; M];
+    let mut sweep = 0;
+    while sweep < params.max_sweeps && done.iter().any(|d| !d) {
+        sweep += 1;
+        let mut change = [0.0f64; M];
+        let all = !done.iter().any(|&d| d);
+        for w in &work {
+            let mut sum = [0.0f64; M];
+            for &j in adj.neighbors(w.node) {
+                let xj = &x[j];
+                for v in 0..M {
+                    sum[v] += xj[v];
+                }
+            }
+            let xi = &mut x[w.node];
+            for v in 0..M {
+                if all || !done[v] {
+                    let gs = w.fixed[v] + w.factor * sum[v];
+                    let step = gs - xi[v];
+                    // plain comparisons (every value is finite): single min/max instructions
+                    let a = step.abs();
+                    change[v] = if a > change[v] { a } else { change[v] };
+                    // over-relaxed, projected back onto [min s, max s] (holds the fixed point)
+                    let y = xi[v] + OMEGA * step;
+                    let y = if y < lo[v] { lo[v] } else { y };
+                    xi[v] = if y > hi[v] { hi[v] } else { y };
+                }
+            }
+        }
+        for v in 0..M {
             if done[v] {
                 continue;
             }
@@ -337,14 +375,16 @@ pub(crate) fn propagate_many_adj(
             }
         }
     }
-    Ok((0..m)
-        .map(|v| Propagated {
-            values: (0..n).map(|j| x[j * m + v]).collect(),
-            lambda,
-            sweeps: sweeps[v],
-            converged: converged[v],
-        })
-        .collect())
+    (0..M)
+        .map(|v| (x.iter().map(|r| r[v]).collect(), sweeps[v], converged[v]))
+        .collect()
+}
+
+/// One active node of [`solve`].
+struct Work<const M: usize> {
+    node: usize,
+    factor: f64,
+    fixed: [f64; M],
 }
 
 #[cfg(test)]

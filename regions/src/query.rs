@@ -200,125 +200,250 @@ pub fn query_detailed<G>(
 where
     G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable + GraphProp,
 {
-    let adj = Adjacency::from_graph(graph);
-    let n = adj.bound();
-    if place_stats.len() != n {
-        return Err(RegionsError::LengthMismatch {
-            what: "place_stats",
-            expected: n,
-            got: place_stats.len(),
-        });
+    // One query: P kappa runs in the same sweeps as P s instead of ahead of it.
+    RegionIndex::build(graph, place_stats, params, false)?.query_detailed(query_embedding)
+}
+
+/// A places graph and its statistics prepared for many region queries.
+///
+/// Everything that does not depend on the query is done once in [`RegionIndex::new`]: the
+/// compressed adjacency, the checks of the statistics, and under [`Scoring::ConfidenceWeighted`]
+/// the propagated confidence `P kappa`. [`RegionIndex::query`] then scores, propagates `s` alone,
+/// splits and extracts components. Results are bit-identical to [`query`] on the same input (the
+/// propagation of several vectors in the same sweeps equals separate runs, bit for bit).
+///
+/// The index borrows the statistics: rebuild it when the places graph or the statistics change.
+///
+/// ```
+/// use petgraph::graph::UnGraph;
+/// use regions::{PlaceStat, Params, RegionIndex, query};
+/// let g = UnGraph::<(), ()>::from_edges((0..7u32).map(|i| (i, i + 1)));
+/// let stats: Vec<PlaceStat> = (0..8)
+///     .map(|i| {
+///         let mean = if i < 4 { vec![1.0, 0.0] } else { vec![0.0, 1.0] };
+///         PlaceStat::new(mean, 20.0, [i as f64 * 0.5, 0.0, 0.0])
+///     })
+///     .collect();
+/// let index = RegionIndex::new(&g, &stats, &Params::default())?;
+/// for q in [[1.0, 0.0], [0.0, 1.0]] {
+///     assert_eq!(index.query(&q)?, query(&g, &stats, &q, &Params::default())?);
+/// }
+/// # Ok::<(), regions::RegionsError>(())
+/// ```
+#[derive(Debug, Clone)]
+pub struct RegionIndex<'a, N> {
+    adj: Adjacency,
+    /// Node id of every index (holes included; never returned for them).
+    ids: Vec<N>,
+    stats: &'a [PlaceStat],
+    present: Vec<usize>,
+    kappas: Vec<f64>,
+    dim: usize,
+    params: Params,
+    /// `P kappa` (under [`Scoring::ConfidenceWeighted`], when prepared).
+    confidence: Option<Vec<f64>>,
+}
+
+impl<'a, N: Copy> RegionIndex<'a, N> {
+    /// Prepares `graph` and `place_stats` (indexed by `to_index`, length `node_bound()`) for
+    /// queries with `params`. Errors: a length mismatch, an empty graph, means of different
+    /// lengths, a negative or non-finite kappa, an invalid parameter.
+    pub fn new<G>(
+        graph: G,
+        place_stats: &'a [PlaceStat],
+        params: &Params,
+    ) -> Result<Self, RegionsError>
+    where
+        G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
+    {
+        Self::build(graph, place_stats, params, true)
     }
-    let present: Vec<usize> = (0..n).filter(|&i| adj.present[i]).collect();
-    if present.is_empty() {
-        return Err(RegionsError::Empty { what: "graph" });
-    }
-    let dim = query_embedding.len();
-    let q = normalized_query(query_embedding, dim)?;
-    let mut kappas = vec![0.0; n];
-    let mut scores = vec![0.0; n];
-    for &i in &present {
-        let p = &place_stats[i];
-        if p.mean.len() != dim {
+
+    fn build<G>(
+        graph: G,
+        place_stats: &'a [PlaceStat],
+        params: &Params,
+        prepare_confidence: bool,
+    ) -> Result<Self, RegionsError>
+    where
+        G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
+    {
+        let adj = Adjacency::from_graph(graph);
+        let n = adj.bound();
+        if place_stats.len() != n {
             return Err(RegionsError::LengthMismatch {
-                what: "place mean (query dimension)",
-                expected: dim,
-                got: p.mean.len(),
+                what: "place_stats",
+                expected: n,
+                got: place_stats.len(),
             });
         }
-        kappas[i] = p.kappa;
-        scores[i] = p.kappa * f64::from(dot(&p.mean, &q));
-    }
-    check_kappas(&kappas)?;
-    check_finite("scores", &scores)?;
-    if !(params.max_region_fraction > 0.0 && params.max_region_fraction <= 1.0) {
-        return Err(RegionsError::InvalidParameter {
-            name: "max_region_fraction",
-            value: params.max_region_fraction,
-            why: "must be in (0, 1]",
-        });
-    }
-    let (propagated, pk) = match params.scoring {
-        Scoring::Kappa => (
-            propagate_adj(&adj, &scores, &kappas, &params.propagation)?,
-            None,
-        ),
-        Scoring::ConfidenceWeighted => {
-            // P s and P kappa in the same sweeps
-            let mut both =
-                propagate_many_adj(&adj, &[&scores, &kappas], &kappas, &params.propagation)?;
-            let pk = both.pop().map(|p| p.values);
-            let ps = both.pop().ok_or(RegionsError::LengthMismatch {
-                what: "scores",
-                expected: 2,
-                got: 0,
-            })?;
-            (ps, pk)
+        let present: Vec<usize> = (0..n).filter(|&i| adj.present[i]).collect();
+        let Some(&first) = present.first() else {
+            return Err(RegionsError::Empty { what: "graph" });
+        };
+        if !(params.max_region_fraction > 0.0 && params.max_region_fraction <= 1.0) {
+            return Err(RegionsError::InvalidParameter {
+                name: "max_region_fraction",
+                value: params.max_region_fraction,
+                why: "must be in (0, 1]",
+            });
         }
-    };
-    let (values, informed) = match (params.scoring, pk) {
-        (Scoring::ConfidenceWeighted, Some(pk)) => {
-            let informed: Vec<bool> = (0..n).map(|i| adj.present[i] && pk[i] > 0.0).collect();
-            let v = (0..n)
-                .map(|i| {
-                    if informed[i] {
-                        propagated.values[i] / pk[i]
-                    } else {
-                        0.0
-                    }
-                })
-                .collect();
-            (v, informed)
+        let dim = place_stats[first].mean.len();
+        let mut kappas = vec![0.0; n];
+        for &i in &present {
+            let p = &place_stats[i];
+            if p.mean.len() != dim {
+                return Err(RegionsError::LengthMismatch {
+                    what: "place mean (dimension of the first place)",
+                    expected: dim,
+                    got: p.mean.len(),
+                });
+            }
+            kappas[i] = p.kappa;
         }
-        _ => (propagated.values.clone(), adj.present.clone()),
-    };
-    check_finite("split values", &values)?;
-    let mut data: Vec<f64> = (0..n).filter(|&i| informed[i]).map(|i| values[i]).collect();
-    if data.is_empty() {
-        // No observed place anywhere: nothing can be in region.
-        return Ok(QueryOutcome {
-            regions: Vec::new(),
-            split: gmm_split_with(&[0.0], &params.gmm)?,
+        check_kappas(&kappas)?;
+        let confidence = if prepare_confidence && params.scoring == Scoring::ConfidenceWeighted {
+            Some(propagate_adj(&adj, &kappas, &kappas, &params.propagation)?.values)
+        } else {
+            None
+        };
+        let ids = (0..n).map(|i| graph.from_index(i)).collect();
+        Ok(Self {
+            adj,
+            ids,
+            stats: place_stats,
+            present,
+            kappas,
+            dim,
+            params: *params,
+            confidence,
+        })
+    }
+
+    /// The settings the index was prepared with.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// Number of places (nodes of the graph).
+    pub fn len(&self) -> usize {
+        self.present.len()
+    }
+
+    /// Whether the graph has no place (never: [`RegionIndex::new`] rejects an empty graph).
+    pub fn is_empty(&self) -> bool {
+        self.present.is_empty()
+    }
+
+    /// The regions of a query (see [`query`]).
+    pub fn query(&self, query_embedding: &[f32]) -> Result<Vec<Region<N>>, RegionsError> {
+        self.query_detailed(query_embedding).map(|o| o.regions)
+    }
+
+    /// [`RegionIndex::query`] with the intermediate scores and the split (see [`query_detailed`]).
+    pub fn query_detailed(&self, query_embedding: &[f32]) -> Result<QueryOutcome<N>, RegionsError> {
+        let (adj, params, n) = (&self.adj, &self.params, self.adj.bound());
+        if query_embedding.len() != self.dim {
+            return Err(RegionsError::LengthMismatch {
+                what: "place mean (query dimension)",
+                expected: query_embedding.len(),
+                got: self.dim,
+            });
+        }
+        let q = normalized_query(query_embedding, self.dim)?;
+        let mut scores = vec![0.0; n];
+        for &i in &self.present {
+            let p = &self.stats[i];
+            scores[i] = p.kappa * f64::from(dot(&p.mean, &q));
+        }
+        check_finite("scores", &scores)?;
+        let kappas = &self.kappas;
+        let (propagated, pk) = match (params.scoring, &self.confidence) {
+            (Scoring::Kappa, _) => (
+                propagate_adj(adj, &scores, kappas, &params.propagation)?,
+                None,
+            ),
+            (Scoring::ConfidenceWeighted, Some(pk)) => (
+                propagate_adj(adj, &scores, kappas, &params.propagation)?,
+                Some(std::borrow::Cow::Borrowed(pk.as_slice())),
+            ),
+            (Scoring::ConfidenceWeighted, None) => {
+                // P s and P kappa in the same sweeps
+                let mut both =
+                    propagate_many_adj(adj, &[&scores, kappas], kappas, &params.propagation)?;
+                let pk = both.pop().map(|p| std::borrow::Cow::Owned(p.values));
+                let ps = both.pop().ok_or(RegionsError::LengthMismatch {
+                    what: "scores",
+                    expected: 2,
+                    got: 0,
+                })?;
+                (ps, pk)
+            }
+        };
+        let (values, informed) = match (params.scoring, pk) {
+            (Scoring::ConfidenceWeighted, Some(pk)) => {
+                let informed: Vec<bool> = (0..n).map(|i| adj.present[i] && pk[i] > 0.0).collect();
+                let v = (0..n)
+                    .map(|i| {
+                        if informed[i] {
+                            propagated.values[i] / pk[i]
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                (v, informed)
+            }
+            _ => (propagated.values.clone(), adj.present.clone()),
+        };
+        check_finite("split values", &values)?;
+        let mut data: Vec<f64> = (0..n).filter(|&i| informed[i]).map(|i| values[i]).collect();
+        if data.is_empty() {
+            // No observed place anywhere: nothing can be in region.
+            return Ok(QueryOutcome {
+                regions: Vec::new(),
+                split: gmm_split_with(&[0.0], &params.gmm)?,
+                scores,
+                propagated,
+                values,
+                split_depth: 0,
+            });
+        }
+        let (split, split_depth) = nested_split(&mut data, params)?;
+        let in_region: Vec<bool> = (0..n)
+            .map(|i| informed[i] && split.in_region(values[i]))
+            .collect();
+        let mut regions = Vec::new();
+        for comp in components(adj, &in_region) {
+            if comp.len() < params.min_size.max(1) {
+                continue;
+            }
+            let k = comp.len() as f64;
+            let score = comp.iter().map(|&i| values[i]).sum::<f64>() / k;
+            let mut centroid = [0.0; 3];
+            for &i in &comp {
+                for (c, p) in centroid.iter_mut().zip(self.stats[i].position) {
+                    *c += p;
+                }
+            }
+            centroid.iter_mut().for_each(|c| *c /= k);
+            check_finite("region centroid (place positions)", &centroid)?;
+            regions.push(Region {
+                places: comp.into_iter().map(|i| self.ids[i]).collect(),
+                score,
+                centroid,
+            });
+        }
+        regions.sort_by(|a, b| b.score.total_cmp(&a.score));
+        Ok(QueryOutcome {
+            regions,
             scores,
             propagated,
             values,
-            split_depth: 0,
-        });
+            split,
+            split_depth,
+        })
     }
-    let (split, split_depth) = nested_split(&mut data, params)?;
-    let in_region: Vec<bool> = (0..n)
-        .map(|i| informed[i] && split.in_region(values[i]))
-        .collect();
-    let mut regions = Vec::new();
-    for comp in components(&adj, &in_region) {
-        if comp.len() < params.min_size.max(1) {
-            continue;
-        }
-        let k = comp.len() as f64;
-        let score = comp.iter().map(|&i| values[i]).sum::<f64>() / k;
-        let mut centroid = [0.0; 3];
-        for &i in &comp {
-            for (c, p) in centroid.iter_mut().zip(place_stats[i].position) {
-                *c += p;
-            }
-        }
-        centroid.iter_mut().for_each(|c| *c /= k);
-        check_finite("region centroid (place positions)", &centroid)?;
-        regions.push(Region {
-            places: comp.into_iter().map(|i| graph.from_index(i)).collect(),
-            score,
-            centroid,
-        });
-    }
-    regions.sort_by(|a, b| b.score.total_cmp(&a.score));
-    Ok(QueryOutcome {
-        regions,
-        scores,
-        propagated,
-        values,
-        split,
-        split_depth,
-    })
 }
 
 /// The nested split of [`Params::max_region_fraction`]: returns the innermost split and the number

@@ -12,7 +12,7 @@ mod fixtures;
 use petgraph::graph::UnGraph;
 use petgraph::stable_graph::StableUnGraph;
 use proptest::prelude::*;
-use regions::{Params, PlaceStat, query, query_detailed};
+use regions::{Params, PlaceStat, RegionIndex, Scoring, query, query_detailed};
 
 const DIM: usize = 64;
 
@@ -156,6 +156,72 @@ fn works_on_a_stable_graph_with_holes() {
     let r = query(&g, &stats, &[1.0, 0.0], &Params::default()).unwrap();
     assert_eq!(r.len(), 1);
     assert_eq!(r[0].places, vec![n[0], n[1], n[2]]);
+}
+
+/// The prepared index answers exactly as one-shot queries (bit for bit: scores, propagated values,
+/// split values, the split and the regions), under both scorings and on a graph with holes.
+#[test]
+fn prepared_index_equals_one_shot_queries() {
+    let (g, _, _, stats) = world();
+    for scoring in [Scoring::ConfidenceWeighted, Scoring::Kappa] {
+        let params = Params {
+            scoring,
+            ..Params::default()
+        };
+        let index = RegionIndex::new(&g, &stats, &params).unwrap();
+        assert_eq!(index.len(), g.node_count());
+        for c in 0..5 {
+            let q = fixtures::category_direction(c, DIM);
+            let one = query_detailed(&g, &stats, &q, &params).unwrap();
+            let pre = index.query_detailed(&q).unwrap();
+            assert!(!one.regions.is_empty());
+            assert_eq!(one, pre, "scoring {scoring:?}, category {c}");
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&one.values), bits(&pre.values));
+            assert_eq!(bits(&one.propagated.values), bits(&pre.propagated.values));
+        }
+        // errors of a query against a prepared index
+        assert!(index.query(&[1.0; DIM - 1]).is_err());
+        assert!(index.query(&[0.0; DIM]).is_err());
+    }
+    let mut h = StableUnGraph::<(), ()>::default();
+    let n: Vec<_> = (0..7).map(|_| h.add_node(())).collect();
+    for w in n.windows(2) {
+        h.add_edge(w[0], w[1], ());
+    }
+    h.remove_node(n[3]);
+    let st = |m: [f32; 2], k: f64| PlaceStat::new(m.to_vec(), k, [0.0; 3]);
+    let hs = vec![
+        st([1.0, 0.0], 10.0),
+        st([1.0, 0.0], 4.0),
+        st([1.0, 0.0], 10.0),
+        st([0.0, 0.0], 0.0),
+        st([0.0, 1.0], 10.0),
+        st([0.0, 1.0], 7.0),
+        st([0.0, 1.0], 10.0),
+    ];
+    let index = RegionIndex::new(&h, &hs, &Params::default()).unwrap();
+    for q in [[1.0, 0.0], [0.0, 1.0], [0.6, 0.8]] {
+        assert_eq!(
+            index.query(&q).unwrap(),
+            query(&h, &hs, &q, &Params::default()).unwrap()
+        );
+    }
+    // construction errors: length, empty graph, ragged means, negative kappa, bad fraction
+    assert!(RegionIndex::new(&h, &hs[..6], &Params::default()).is_err());
+    let empty = UnGraph::<(), ()>::default();
+    assert!(RegionIndex::new(&empty, &[], &Params::default()).is_err());
+    let mut ragged = hs.clone();
+    ragged[5].mean.push(0.0);
+    assert!(RegionIndex::new(&h, &ragged, &Params::default()).is_err());
+    let mut negative = hs.clone();
+    negative[1].kappa = -1.0;
+    assert!(RegionIndex::new(&h, &negative, &Params::default()).is_err());
+    let bad = Params {
+        max_region_fraction: 0.0,
+        ..Params::default()
+    };
+    assert!(RegionIndex::new(&h, &hs, &bad).is_err());
 }
 
 proptest! {
