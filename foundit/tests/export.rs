@@ -537,44 +537,335 @@ fn export_dispatches_by_format() {
     assert!("obj".parse::<export::Format>().is_err());
 }
 
+/// The rerun-sdk version the peer must report: the workspace's exact `rerun` pin and the
+/// `rerun-sdk` pin of python/requirements.txt.
+#[cfg(feature = "rerun")]
+const RERUN_SDK_VERSION: &str = "0.36.3";
+
+/// Everything that differs between a scene graph and what `rerun_rrd.py` read back from its
+/// `.rrd` (empty when the recording holds exactly the graph): the application id, the set of
+/// entity paths (all static), and per entity the instance counts, strip lengths, labels and the
+/// component-wise sums of positions / box centres / half sizes (f32 in the file, so a tolerance
+/// of 1e-6 per summed coordinate plus f32 rounding).
+#[cfg(feature = "rerun")]
+fn rrd_mismatches(sg: &SceneGraph, out: &Value) -> Vec<String> {
+    type P = [f64; 3];
+    let mut bad = Vec::new();
+    if out["version"] != RERUN_SDK_VERSION {
+        bad.push(format!("rerun-sdk version {}", out["version"]));
+    }
+    if out["application_ids"] != serde_json::json!([export::rrd::APPLICATION_ID]) {
+        bad.push(format!("application ids {}", out["application_ids"]));
+    }
+    if out["footer"] != true {
+        bad.push("no footer/manifest: the recording was not finished".to_string());
+    }
+    if out["manifest_chunks"] != out["chunks"] {
+        bad.push(format!(
+            "manifest lists {} chunks, the stream has {}",
+            out["manifest_chunks"], out["chunks"]
+        ));
+    }
+    let empty = serde_json::Map::new();
+    let entities = out["entities"].as_object().unwrap_or(&empty);
+    let mut got: Vec<&str> = entities
+        .keys()
+        .map(String::as_str)
+        .filter(|k| *k != "/__properties")
+        .collect();
+    got.sort_unstable();
+    let mut want: Vec<String> = export::rrd::entity_paths(sg)
+        .iter()
+        .map(|e| format!("/{e}"))
+        .collect();
+    want.sort_unstable();
+    if got != want {
+        bad.push(format!("entities {got:?}, expected {want:?}"));
+    }
+    for (k, e) in entities {
+        if e["static"] != true {
+            bad.push(format!("{k} is not static"));
+        }
+    }
+    let col = |e: &str, c: &str| &entities.get(e).unwrap_or(&Value::Null)["columns"][c];
+    let count = |e: &str, c: &str, n: usize, bad: &mut Vec<String>| {
+        let got = col(e, c)["count"].as_u64();
+        if got != Some(n as u64) {
+            bad.push(format!("{e} {c}: {got:?} instances, expected {n}"));
+        }
+    };
+    let f32r = |x: f64| f64::from(x as f32);
+    let sum = |e: &str, c: &str, pts: &[P], bad: &mut Vec<String>| {
+        let mut want = [0.0; 3];
+        for p in pts {
+            for i in 0..3 {
+                want[i] += f32r(p[i]);
+            }
+        }
+        let got: Vec<f64> = col(e, c)["sum"]
+            .as_array()
+            .map(|a| a.iter().filter_map(Value::as_f64).collect())
+            .unwrap_or_default();
+        let tol = 1e-6 * (1.0 + pts.len() as f64);
+        if got.len() != 3 || (0..3).any(|i| (got[i] - want[i]).abs() > tol) {
+            bad.push(format!("{e} {c}: sum {got:?}, expected {want:?}"));
+        }
+    };
+    let lengths = |e: &str, want: &[usize], bad: &mut Vec<String>| {
+        let got: Vec<u64> = col(e, "LineStrips3D:strips")["lengths"]
+            .as_array()
+            .map(|a| a.iter().filter_map(Value::as_u64).collect())
+            .unwrap_or_default();
+        let want: Vec<u64> = want.iter().map(|&n| n as u64).collect();
+        if got != want {
+            bad.push(format!("{e}: strip lengths {got:?}, expected {want:?}"));
+        }
+    };
+    let labels = |e: &str, c: &str, want: Vec<String>, bad: &mut Vec<String>| {
+        if col(e, c)["labels"] != serde_json::json!(want) {
+            bad.push(format!(
+                "{e} {c}: labels {}, expected {want:?}",
+                col(e, c)["labels"]
+            ));
+        }
+    };
+    let centre = |i: u32| sg.places[i as usize].centre;
+
+    count("/world", "ViewCoordinates:xyz", 1, &mut bad);
+    if !sg.trajectory.is_empty() {
+        let t: Vec<P> = sg.trajectory.iter().map(|t| t.position).collect();
+        count("/world/trajectory", "LineStrips3D:strips", 1, &mut bad);
+        lengths("/world/trajectory", &[t.len()], &mut bad);
+        sum("/world/trajectory", "LineStrips3D:strips", &t, &mut bad);
+        let e = "/world/trajectory/keyframes";
+        count(e, "Points3D:positions", t.len(), &mut bad);
+        sum(e, "Points3D:positions", &t, &mut bad);
+        let names = sg.trajectory.iter().map(|t| format!("kf {}", t.keyframe));
+        labels(e, "Points3D:labels", names.collect(), &mut bad);
+    }
+    if !sg.points.is_empty() {
+        let m: Vec<P> = sg.points.iter().map(|p| p.position).collect();
+        count("/world/map", "Points3D:positions", m.len(), &mut bad);
+        count("/world/map", "Points3D:colors", m.len(), &mut bad);
+        sum("/world/map", "Points3D:positions", &m, &mut bad);
+    }
+    if !sg.places.is_empty() {
+        let c: Vec<P> = sg.places.iter().map(|p| p.centre).collect();
+        count("/world/places", "Points3D:positions", c.len(), &mut bad);
+        count("/world/places", "Points3D:colors", c.len(), &mut bad);
+        sum("/world/places", "Points3D:positions", &c, &mut bad);
+    }
+    if !sg.place_edges.is_empty() {
+        let e = "/world/places/edges";
+        let ends: Vec<P> = sg
+            .place_edges
+            .iter()
+            .flat_map(|e| [centre(e.a), centre(e.b)])
+            .collect();
+        count(e, "LineStrips3D:strips", sg.place_edges.len(), &mut bad);
+        lengths(e, &vec![2; sg.place_edges.len()], &mut bad);
+        sum(e, "LineStrips3D:strips", &ends, &mut bad);
+    }
+    if !sg.regions.is_empty() {
+        let c: Vec<P> = sg.regions.iter().map(|r| r.centroid).collect();
+        count("/world/regions", "Points3D:positions", c.len(), &mut bad);
+        sum("/world/regions", "Points3D:positions", &c, &mut bad);
+        let ids = sg.regions.iter().map(|r| r.id.clone()).collect();
+        labels("/world/regions", "Points3D:labels", ids, &mut bad);
+    }
+    if !sg.region_place_edges.is_empty() {
+        let e = "/world/regions/places";
+        let n = sg.region_place_edges.len();
+        let ends: Vec<P> = sg
+            .region_place_edges
+            .iter()
+            .flat_map(|e| {
+                let r = sg.regions.iter().find(|r| r.id == e.region).unwrap();
+                [r.centroid, centre(e.place)]
+            })
+            .collect();
+        count(e, "LineStrips3D:strips", n, &mut bad);
+        count(e, "LineStrips3D:colors", n, &mut bad);
+        lengths(e, &vec![2; n], &mut bad);
+        sum(e, "LineStrips3D:strips", &ends, &mut bad);
+    }
+    if !sg.objects.is_empty() {
+        let e = "/world/objects";
+        let n = sg.objects.len();
+        let centres: Vec<P> = sg.objects.iter().map(|o| o.center).collect();
+        // Half sizes are halved in f32 by the SDK: exact, so halve the f32 full sizes here too.
+        let halves: Vec<P> = sg
+            .objects
+            .iter()
+            .map(|o| o.extents.map(|x| f32r(x) / 2.0))
+            .collect();
+        for c in ["centers", "half_sizes", "quaternions", "colors", "labels"] {
+            count(e, &format!("Boxes3D:{c}"), n, &mut bad);
+        }
+        sum(e, "Boxes3D:centers", &centres, &mut bad);
+        sum(e, "Boxes3D:half_sizes", &halves, &mut bad);
+        let ids = sg.objects.iter().map(|o| o.id.clone()).collect();
+        labels(e, "Boxes3D:labels", ids, &mut bad);
+    }
+    let object_points: Vec<P> = sg
+        .objects
+        .iter()
+        .flat_map(|o| o.points.iter().copied())
+        .collect();
+    if !object_points.is_empty() {
+        let e = "/world/objects/points";
+        count(e, "Points3D:positions", object_points.len(), &mut bad);
+        count(e, "Points3D:colors", object_points.len(), &mut bad);
+        sum(e, "Points3D:positions", &object_points, &mut bad);
+    }
+    if !sg.object_place_edges.is_empty() {
+        let e = "/world/objects/places";
+        let n = sg.object_place_edges.len();
+        let ends: Vec<P> = sg
+            .object_place_edges
+            .iter()
+            .flat_map(|e| {
+                let o = sg.objects.iter().find(|o| o.id == e.object).unwrap();
+                [o.center, centre(e.place)]
+            })
+            .collect();
+        count(e, "LineStrips3D:strips", n, &mut bad);
+        lengths(e, &vec![2; n], &mut bad);
+        sum(e, "LineStrips3D:strips", &ends, &mut bad);
+    }
+    if !sg.paths.is_empty() {
+        let e = "/world/paths";
+        let pts: Vec<P> = sg.paths.iter().flat_map(|p| p.points.clone()).collect();
+        count(e, "LineStrips3D:strips", sg.paths.len(), &mut bad);
+        let lens: Vec<usize> = sg.paths.iter().map(|p| p.points.len()).collect();
+        lengths(e, &lens, &mut bad);
+        sum(e, "LineStrips3D:strips", &pts, &mut bad);
+        let names = sg.paths.iter().map(|p| p.name.clone()).collect();
+        labels(e, "LineStrips3D:labels", names, &mut bad);
+    }
+    bad
+}
+
 #[cfg(feature = "rerun")]
 #[test]
 fn rrd_reads_back_in_rerun_sdk() {
     let sg = build(&fixture());
+    // Every entity of the module doc is exercised by the fixture.
+    assert_eq!(export::rrd::entity_paths(&sg).len(), 12);
+    assert!(sg.objects.iter().all(|o| !o.points.is_empty()));
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("map.rrd");
     export::write_rrd(&sg, &path).unwrap();
+    // Atomic write: only the final file is left in the folder.
+    let files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+    assert_eq!(files.len(), 1);
     let out = peer("rerun_rrd.py", &path);
-    assert_eq!(out["version"], "0.36.3");
-    assert_eq!(out["application_ids"][0], export::rrd::APPLICATION_ID);
-    let entities = out["entities"].as_object().unwrap();
-    for e in export::rrd::entity_paths(&sg) {
-        let key = format!("/{e}");
-        assert!(
-            entities.contains_key(&key),
-            "{key} missing from {:?}",
-            entities.keys()
-        );
-        assert!(entities[&key]["static"].as_bool().unwrap());
+    let bad = rrd_mismatches(&sg, &out);
+    assert!(
+        bad.is_empty(),
+        "rrd differs from the scene graph:\n{}",
+        bad.join("\n")
+    );
+    // The SDK's `RERUN=off` switch does not turn an explicit export off: a child process with
+    // it set writes the same recording (this test binary re-run on just this test).
+    if std::env::var_os("FOUNDIT_RRD_CHILD").is_some() {
+        return;
     }
-    let cols = |e: &str, c: &str| entities[e]["columns"][c].as_u64().unwrap_or(0) as usize;
-    assert_eq!(cols("/world/places", "Points3D:positions"), sg.places.len());
-    assert_eq!(
-        cols("/world/places/edges", "LineStrips3D:strips"),
-        sg.place_edges.len()
+    let child = Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "rrd_reads_back_in_rerun_sdk",
+            "--test-threads",
+            "1",
+        ])
+        .env("RERUN", "off")
+        .env("FOUNDIT_RRD_CHILD", "1")
+        .output()
+        .unwrap();
+    let child_out = String::from_utf8_lossy(&child.stdout);
+    assert!(
+        child.status.success() && child_out.contains("1 passed"),
+        "with RERUN=off:\n{child_out}"
     );
-    assert_eq!(cols("/world/objects", "Boxes3D:centers"), sg.objects.len());
-    assert_eq!(
-        cols("/world/regions", "Points3D:positions"),
-        sg.regions.len()
+    // The entity the fixture's counts depend on, spelled out.
+    let objects = &out["entities"]["/world/objects"]["columns"]["Boxes3D:centers"];
+    assert_eq!(objects["count"], 3);
+
+    // The comparison catches a wrong count, a shifted coordinate and a missing entity: the same
+    // recording checked against slightly different graphs.
+    let mut fewer = sg.clone();
+    let gone = fewer.objects.pop().unwrap();
+    fewer.object_place_edges.retain(|e| e.object != gone.id);
+    let bad = rrd_mismatches(&fewer, &out);
+    assert!(
+        bad.iter()
+            .any(|m| m.contains("/world/objects Boxes3D:centers")),
+        "{bad:?}"
     );
-    assert_eq!(cols("/world/map", "Points3D:positions"), sg.points.len());
-    assert_eq!(cols("/world/trajectory", "LineStrips3D:strips"), 1);
-    assert_eq!(cols("/world/paths", "LineStrips3D:strips"), sg.paths.len());
-    assert_eq!(
-        cols("/world/regions/places", "LineStrips3D:strips"),
-        sg.region_place_edges.len()
+    let mut shorter = sg.clone();
+    shorter.trajectory.pop();
+    let bad = rrd_mismatches(&shorter, &out);
+    assert!(
+        bad.iter()
+            .any(|m| m.contains("/world/trajectory: strip lengths")),
+        "{bad:?}"
     );
+    let mut moved = sg.clone();
+    moved.places[0].centre[2] += 0.01;
+    let bad = rrd_mismatches(&moved, &out);
+    assert!(
+        bad.iter()
+            .any(|m| m.contains("/world/places Points3D:positions: sum")),
+        "{bad:?}"
+    );
+    let mut no_paths = sg.clone();
+    no_paths.paths.clear();
+    assert!(rrd_mismatches(&no_paths, &out)[0].starts_with("entities"));
+
+    // A file that is not a recording is refused by the reader (the peer fails), and a recording
+    // cut short (no footer) either fails to read or is reported as unfinished.
+    let run = |file: &Path| {
+        Command::new(python())
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/rerun_rrd.py"))
+            .arg(file)
+            .output()
+            .unwrap()
+    };
+    let junk = dir.path().join("junk.rrd");
+    std::fs::write(&junk, b"not a recording").unwrap();
+    assert!(!run(&junk).status.success());
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.path().join("cut.rrd");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 4]).unwrap();
+    let o = run(&cut);
+    if o.status.success() {
+        let text = String::from_utf8_lossy(&o.stdout);
+        let got: Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+        assert!(
+            rrd_mismatches(&sg, &got)
+                .iter()
+                .any(|m| m.contains("footer"))
+        );
+    }
+}
+
+/// Without the feature the `.rrd` export is refused with an error naming the feature (the
+/// rerun-sdk read-back tests above are compiled out: build with `--features rerun` to run them).
+#[cfg(not(feature = "rerun"))]
+#[test]
+fn rrd_export_needs_the_rerun_feature() {
+    let sg = build(&fixture());
+    let dir = tempfile::tempdir().unwrap();
+    let err = export::export(&sg, export::Format::Rrd, &dir.path().join("map.rrd")).unwrap_err();
+    assert!(matches!(
+        err,
+        ExportError::FeatureDisabled {
+            feature: "rerun",
+            ..
+        }
+    ));
+    assert!(err.to_string().contains("rerun"), "{err}");
+    assert!(!dir.path().join("map.rrd").exists());
 }
 
 #[test]
@@ -778,11 +1069,11 @@ fn sim_map_exports_load_in_the_peers() {
         let rrd = out.join("map.rrd");
         export::write_rrd(&sg, &rrd).unwrap();
         let got = peer("rerun_rrd.py", &rrd);
-        for e in export::rrd::entity_paths(&sg) {
-            assert!(
-                got["entities"].get(format!("/{e}")).is_some(),
-                "{e} missing"
-            );
-        }
+        let bad = rrd_mismatches(&sg, &got);
+        assert!(
+            bad.is_empty(),
+            "rrd differs from the scene graph:\n{}",
+            bad.join("\n")
+        );
     }
 }

@@ -263,7 +263,11 @@ pub fn write_rrd(graph: &SceneGraph, path: &Path) -> Result<()> {
         message: e.to_string(),
     };
     let result = (|| {
+        // An explicit export is always written: `enabled(true)` overrides the `RERUN=off`
+        // environment variable, with which the SDK would hand back a disabled stream that
+        // silently writes nothing.
         let rec = rerun::RecordingStreamBuilder::new(APPLICATION_ID)
+            .enabled(true)
             .save(&tmp)
             .map_err(|e| rr_err(&e))?;
         log_all(&rec, graph).map_err(|e| rr_err(&e))?;
