@@ -98,6 +98,10 @@ pub const CASES: &[(&str, &str)] = &[
     ),
     ("region_query", "regions::query on SIZE places, d = 512"),
     (
+        "region_query_prepared",
+        "regions::RegionIndex::query on SIZE places, d = 512 (index built once)",
+    ),
+    (
         "object_query",
         "memory::ObjectMemory::query cache miss over SIZE keyframes, d = 1024, empty segmenter",
     ),
@@ -268,6 +272,20 @@ pub fn run_case(case: &str, size: usize, reps: usize, dir: &Path) -> Result<Meas
             let (t, r) = time_reps(reps, || {
                 Ok(regions::query(&p.graph, &p.stats, &p.query, &params)?)
             })?;
+            info.insert("places".into(), json!(p.graph.node_count()));
+            info.insert("regions".into(), json!(r.len()));
+            t
+        }
+        "region_query_prepared" => {
+            let p = inputs::region_problem(size, 512);
+            let params = regions::Params::default();
+            let t_build = Instant::now();
+            let index = regions::RegionIndex::new(&p.graph, &p.stats, &params)?;
+            info.insert(
+                "index_build_s".into(),
+                json!(t_build.elapsed().as_secs_f64()),
+            );
+            let (t, r) = time_reps(reps, || Ok(index.query(&p.query)?))?;
             info.insert("places".into(), json!(p.graph.node_count()));
             info.insert("regions".into(), json!(r.len()));
             t
@@ -517,6 +535,7 @@ mod tests {
             ("obb_pca", 500),
             ("obb_min", 500),
             ("region_query", 400),
+            ("region_query_prepared", 400),
             ("object_query", 50),
         ] {
             let m = run_case(case, size, 2, dir.path()).unwrap();
