@@ -14,9 +14,12 @@ use crate::image::{FloatImage, Intrinsics, Mask};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct CloudParams {
-    /// Erode the mask by a `(2r+1)^2` square before back-projection: mask edges straddle depth
-    /// discontinuities ("flying pixels"). Default 2 px. A small mask is eroded less (see
-    /// [`Self::erode_min_keep`]).
+    /// Erode the mask by a `(2r+1)^2` square before back-projection (mask edges straddle depth
+    /// discontinuities: "flying pixels"). Default 0: erosion takes `2r` pixels off every extent
+    /// of the box, whether or not the edge lies on a discontinuity (on the sim's apartment with
+    /// ground-truth depth, 2 px left the 9 px washers of the heart at 0.44 to 0.75 of their width,
+    /// IoU 0.18); the depth-edge test ([`Self::depth_edge_tolerance`]) removes the pixels that
+    /// erosion was for. A small mask is eroded less (see [`Self::erode_min_keep`]).
     pub erode_radius: u32,
     /// The erosion radius actually used is the largest `r <= erode_radius` whose eroded mask
     /// keeps at least this fraction of the mask's usable pixels and at least [`Self::min_points`]
@@ -42,12 +45,30 @@ pub struct CloudParams {
     pub min_cluster_fraction: f64,
     /// A detection needs at least this many points after filtering (default 10).
     pub min_points: usize,
+    /// Depth-edge test: a sampled mask pixel with depth `d` is dropped when
+    /// `|d - m| > tolerance * m`, `m` the median depth of the usable mask pixels in the
+    /// `(2w+1)^2` window around it ([`Self::depth_edge_window`]). Pixels mixing foreground and
+    /// background depth (flying pixels) and mask pixels that bleed onto a background fail it;
+    /// edge pixels of the object itself pass, so the box keeps the mask's extent (default 0.05,
+    /// five times the relative depth noise of the sim's GFM; 0 disables).
+    pub depth_edge_tolerance: f64,
+    /// Half-width `w` of the depth-edge window in pixels (default 2).
+    pub depth_edge_window: u32,
+    /// A pixel that passes the depth-edge test is back-projected at the depth of a plane fitted
+    /// to its window: `1/d = a + b du + c dv` (exact for a planar surface) by least squares over
+    /// the window's usable pixels that pass the same test against the window median, evaluated at
+    /// the centre (`du = dv = 0`). Per-pixel depth noise (the sim's GFM: 1 % of depth, 2 cm at
+    /// 2 m) otherwise spreads the points of a flat part along the ray: with ground-truth poses and
+    /// the GFM's noise, the 1 cm washers of the sim's heart got boxes 7 to 14 cm deep. A median
+    /// instead of the plane biases one-sided windows at mask edges on slanted surfaces (default
+    /// true; needs at least 6 pixels and a well-conditioned fit, else the pixel's own depth).
+    pub plane_depth: bool,
 }
 
 impl Default for CloudParams {
     fn default() -> Self {
         Self {
-            erode_radius: 2,
+            erode_radius: 0,
             erode_min_keep: 0.25,
             max_points: 3000,
             sor_neighbours: 10,
@@ -56,6 +77,9 @@ impl Default for CloudParams {
             cluster_voxel_factor: 5.0,
             min_cluster_fraction: 0.1,
             min_points: 10,
+            depth_edge_tolerance: 0.05,
+            depth_edge_window: 2,
+            plane_depth: true,
         }
     }
 }
@@ -176,8 +200,12 @@ pub fn backproject_mask(
             break;
         }
     }
-    let (cropped, count) = chosen.unwrap_or((base, full));
-    let usable = |cu: usize, cv: usize| usable_in(&cropped, cu, cv);
+    let base_mask = &base;
+    let (cropped, count) = match &chosen {
+        Some((m, n)) => (m, *n),
+        None => (&base, full),
+    };
+    let usable = |cu: usize, cv: usize| usable_in(cropped, cu, cv);
     let stride = ((count as f64 / params.max_points.max(1) as f64)
         .sqrt()
         .ceil() as usize)
@@ -187,13 +215,46 @@ pub fn backproject_mask(
     // grid position of each sample (for the spacing estimate)
     let gw = cw.div_ceil(stride);
     let mut slot = vec![u32::MAX; gw * ch.div_ceil(stride)];
+    let win = params.depth_edge_window as usize;
+    let tol = params.depth_edge_tolerance;
+    let mut window: Vec<f32> = Vec::with_capacity((2 * win + 1) * (2 * win + 1));
     for cv in (0..ch).step_by(stride) {
         for cu in (0..cw).step_by(stride) {
             if !usable(cu, cv) {
                 continue;
             }
+            let mut d = depth.data[(cv + v0) * wu + cu + u0];
+            if (tol > 0.0 || params.plane_depth) && win > 0 {
+                // median depth of the usable pixels of the (uneroded) mask around it
+                window.clear();
+                for wv in cv.saturating_sub(win)..(cv + win + 1).min(ch) {
+                    for wu_ in cu.saturating_sub(win)..(cu + win + 1).min(cw) {
+                        if usable_in(base_mask, wu_, wv) {
+                            window.push(depth.data[(wv + v0) * wu + wu_ + u0]);
+                        }
+                    }
+                }
+                let mid = window.len() / 2;
+                let m = f64::from(*window.select_nth_unstable_by(mid, f32::total_cmp).1);
+                let tol_m = if tol > 0.0 { tol * m } else { f64::INFINITY };
+                if (f64::from(d) - m).abs() > tol_m {
+                    continue;
+                }
+                if params.plane_depth {
+                    let fit = plane_depth(win, cu, cv, cw, ch, |x, y| {
+                        if !usable_in(base_mask, x, y) {
+                            return None;
+                        }
+                        let dd = f64::from(depth.data[(y + v0) * wu + x + u0]);
+                        ((dd - m).abs() <= tol_m).then_some(dd)
+                    });
+                    if let Some(f) = fit {
+                        d = f as f32;
+                    }
+                }
+            }
             let (u, v) = ((cu + u0) as u32, (cv + v0) as u32);
-            let pc = intrinsics.backproject(u, v, f64::from(depth.data[(cv + v0) * wu + cu + u0]));
+            let pc = intrinsics.backproject(u, v, f64::from(d));
             if let Some(pw) = transform_point(world_from_camera, &pc) {
                 slot[(cv / stride) * gw + cu / stride] = world.len() as u32;
                 camera.push(pc);
@@ -229,6 +290,50 @@ pub fn backproject_mask(
         return Ok(MaskCloud::default());
     }
     Ok(cloud)
+}
+
+/// Depth at window centre `(cu, cv)` of the plane `1/d = a + b du + c dv` fitted by least squares
+/// to the pixels of the `(2w+1)^2` window (clipped to `cw x ch`) for which `depth(x, y)` is some;
+/// `None` with fewer than 6 of them, a singular system or a non-positive result.
+fn plane_depth(
+    w: usize,
+    cu: usize,
+    cv: usize,
+    cw: usize,
+    ch: usize,
+    depth: impl Fn(usize, usize) -> Option<f64>,
+) -> Option<f64> {
+    // normal equations of [1 du dv] x = 1/d
+    let (mut n, mut su, mut sv, mut suu, mut svv, mut suv) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut r0, mut ru, mut rv) = (0.0f64, 0.0, 0.0);
+    for y in cv.saturating_sub(w)..(cv + w + 1).min(ch) {
+        for x in cu.saturating_sub(w)..(cu + w + 1).min(cw) {
+            let Some(d) = depth(x, y) else { continue };
+            if !(d > 0.0) {
+                continue;
+            }
+            let (du, dv, z) = (x as f64 - cu as f64, y as f64 - cv as f64, 1.0 / d);
+            n += 1.0;
+            su += du;
+            sv += dv;
+            suu += du * du;
+            svv += dv * dv;
+            suv += du * dv;
+            r0 += z;
+            ru += du * z;
+            rv += dv * z;
+        }
+    }
+    if n < 6.0 {
+        return None;
+    }
+    let a = nalgebra::Matrix3::new(n, su, sv, su, suu, suv, sv, suv, svv);
+    let x = a.lu().solve(&nalgebra::Vector3::new(r0, ru, rv))?;
+    if !(a.determinant().abs() > 1e-9 * n * n * n) {
+        return None;
+    }
+    let inv = x[0];
+    (inv > 0.0 && inv.is_finite()).then(|| 1.0 / inv)
 }
 
 /// Statistical then small-cluster outlier removal; `spacing` is the typical distance between

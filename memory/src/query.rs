@@ -43,8 +43,11 @@ pub struct QueryConfig {
     /// Every box extent is at least this (metres). Points sample the surfaces a camera saw: a
     /// flat part seen from the front (a washer, a mirror, a picture) gives a box of zero depth,
     /// which contains neither the object's centre (behind the surface) nor any volume, so its
-    /// strict match and IoU are 0 however well it was segmented (our choice: 0.02, twice the
-    /// thinnest parts of the sim and about the depth noise of a GFM at 2 m).
+    /// strict match and IoU are 0 however well it was segmented. A thin extent grows away from
+    /// the cameras (the seen surface is the object's front; see `fit_box`). Our choice: 0.01, the
+    /// thinnest parts of the sim (the heart's washers, the stove's top); with ground-truth depth
+    /// on the sim's apartment 0.02 about the centre gave the washers IoU 0.32, 0.01 behind the
+    /// surface 0.59.
     pub min_extent_m: f64,
     /// World up (z-up, DESIGN.md "Conventions"), a candidate vertical for [`BoxFit::MinVolume`].
     pub up: Vector3<f64>,
@@ -91,7 +94,7 @@ impl Default for QueryConfig {
             max_segmenter_calls: 64,
             cloud: CloudParams::default(),
             box_fit: BoxFit::MinVolume,
-            min_extent_m: 0.02,
+            min_extent_m: 0.01,
             up: Vector3::z(),
             fuse_overlap: 0.25,
             fuse_min_votes: 8,
@@ -656,7 +659,8 @@ impl ObjectMemory {
                     similarity,
                     camera_points: cloud.camera,
                 };
-                let Some(bbox) = fit_box(&cloud.world, cfg) else {
+                let camera_centre = this_view.map(|v| v.0);
+                let Some(bbox) = fit_box(&cloud.world, cfg, camera_centre.as_slice()) else {
                     continue;
                 };
                 let det = ObjectInstance {
@@ -830,11 +834,37 @@ impl MaskEvidence<'_> {
 }
 
 /// [`OrientedBox::fit`] by `cfg.box_fit`, each extent then raised to at least
-/// [`QueryConfig::min_extent_m`] about the same centre.
-fn fit_box(points: &[Point3<f64>], cfg: &QueryConfig) -> Option<OrientedBox> {
+/// [`QueryConfig::min_extent_m`]. The points sample surfaces the cameras saw, so an extent that
+/// is too thin grows away from the cameras: along box axis `a` with the mean unit direction `v`
+/// from the camera centres to the box centre, the face nearest the cameras stays and the far one
+/// moves, `c <- c + sign(a . v) (m - e) / 2 a`, when `|a . v| >= 0.3` (about the centre
+/// otherwise, or without cameras).
+fn fit_box(
+    points: &[Point3<f64>],
+    cfg: &QueryConfig,
+    cameras: &[Point3<f64>],
+) -> Option<OrientedBox> {
     let mut b = OrientedBox::fit(points, cfg.box_fit, &cfg.up)?;
     let m = cfg.min_extent_m.max(0.0);
-    b.extents = b.extents.map(|e| e.max(m));
+    let view = cameras
+        .iter()
+        .filter_map(|c| (b.center - c).try_normalize(1e-9))
+        .fold(Vector3::zeros(), |a, d| a + d)
+        .try_normalize(1e-9);
+    for k in 0..3 {
+        let e = b.extents[k];
+        if !(e < m) {
+            continue;
+        }
+        let axis = b.rotation.column(k).into_owned();
+        if let Some(v) = view {
+            let dot = axis.dot(&v);
+            if dot.abs() >= 0.3 {
+                b.center += axis * (dot.signum() * 0.5 * (m - e));
+            }
+        }
+        b.extents[k] = m;
+    }
     Some(b)
 }
 
@@ -855,7 +885,14 @@ fn build_instance(
         );
     }
     let points = subsample(points, cfg.max_instance_points);
-    let bbox = fit_box(&points, cfg).ok_or(MemoryError::Invalid {
+    let mut cameras = Vec::with_capacity(observations.len());
+    for o in &observations {
+        cameras.extend(transform_point(
+            &store.world_from_camera(o.keyframe)?,
+            &Point3::origin(),
+        ));
+    }
+    let bbox = fit_box(&points, cfg, &cameras).ok_or(MemoryError::Invalid {
         what: "object instance",
         message: "no finite points after re-transform".into(),
     })?;

@@ -230,8 +230,11 @@ fn small_masks_are_eroded_less() {
             .world
             .len()
     };
-    let p = CloudParams::default();
-    assert_eq!((p.erode_radius, p.min_points), (2, 10));
+    let p = CloudParams {
+        erode_radius: 2,
+        ..CloudParams::default()
+    };
+    assert_eq!(p.min_points, 10);
     assert_eq!(run(&small, &p), 25);
     // the fixed 2 px erosion (keep fraction 0, min_points 1) leaves the 3 x 3 core
     let fixed = CloudParams {
@@ -250,4 +253,98 @@ fn small_masks_are_eroded_less() {
     assert_eq!(run(&tiny, &p), 16);
     // a large mask keeps the full 2 px erosion
     assert_eq!(run(&full_mask(), &p), (54 - 10 - 4) * (38 - 10 - 4));
+}
+
+#[test]
+fn default_keeps_the_silhouette_and_drops_pixels_off_the_surface() {
+    // a 9 x 9 px part at 2 m in front of a wall at 2.5 m; the mask bleeds 1 px onto the wall on
+    // its right and one pixel inside mixes both depths (a flying pixel)
+    let mut depth = FloatImage::new(64, 48, vec![2.5; 64 * 48]).unwrap();
+    let mut mask = Mask::new(64, 48, vec![false; 64 * 48]).unwrap();
+    for v in 20..29 {
+        for u in 30..40 {
+            mask.data[v * 64 + u] = true;
+            if u < 39 {
+                depth.data[v * 64 + u] = 2.0;
+            }
+        }
+    }
+    depth.data[24 * 64 + 38] = 2.25;
+    let k = intr(PixelCentre::Integer);
+    let p = CloudParams::default();
+    assert_eq!(p.erode_radius, 0);
+    let c = backproject_mask(&mask, &depth, None, 0.0, &k, &Matrix4::identity(), &p).unwrap();
+    // every part pixel but the flying one, none of the wall
+    assert_eq!(c.world.len(), 81 - 1);
+    assert!(c.world.iter().all(|q| (q.z - 2.0).abs() < 1e-9));
+    let (lo, hi) = c
+        .world
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, q| {
+            (a.0.min(q.x), a.1.max(q.x))
+        });
+    // the part spans pixel centres 30..=38: 8 px at 2 m / f
+    assert!((hi - lo - 8.0 * 2.0 / k.fx).abs() < 1e-9, "{}", hi - lo);
+    // a 2 px erosion keeps 5 x 5 of it
+    let eroded = CloudParams {
+        erode_radius: 2,
+        erode_min_keep: 0.0,
+        ..p
+    };
+    let c = backproject_mask(&mask, &depth, None, 0.0, &k, &Matrix4::identity(), &eroded).unwrap();
+    assert!(c.world.len() <= 30, "{}", c.world.len());
+}
+
+#[test]
+fn plane_depth_removes_per_pixel_noise_of_a_slanted_plane() {
+    use rand::{RngExt, SeedableRng};
+    // a plane slanted in depth (z = 2 + 0.5 x), 1 % uniform-ish noise per pixel
+    let k = intr(PixelCentre::Integer);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut clean = vec![f32::NAN; 64 * 48];
+    let mut noisy = vec![f32::NAN; 64 * 48];
+    for v in 0..48u32 {
+        for u in 0..64u32 {
+            // ray (a, b, 1): z = 2 + 0.5 x = 2 + 0.5 a z  =>  z = 2 / (1 - 0.5 a)
+            let a = (f64::from(u) - k.cx) / k.fx;
+            let z = 2.0 / (1.0 - 0.5 * a);
+            let i = (v * 64 + u) as usize;
+            clean[i] = z as f32;
+            let e: f64 = rng.random::<f64>() * 2.0 - 1.0;
+            noisy[i] = (z * (1.0 + 0.017 * e)) as f32;
+        }
+    }
+    let mut mask = Mask::new(64, 48, vec![false; 64 * 48]).unwrap();
+    for v in 10..38 {
+        for u in 10..54 {
+            mask.data[v * 64 + u] = true;
+        }
+    }
+    let run = |d: &[f32], p: &CloudParams| {
+        let d = FloatImage::new(64, 48, d.to_vec()).unwrap();
+        backproject_mask(&mask, &d, None, 0.0, &k, &Matrix4::identity(), p).unwrap()
+    };
+    // distance of points to the plane z = 2 + 0.5 x
+    let err = |c: &memory::cloud::MaskCloud| {
+        let e: Vec<f64> = c
+            .camera
+            .iter()
+            .map(|q| (q.z - 2.0 - 0.5 * q.x).abs() / (1.0f64 + 0.25).sqrt())
+            .collect();
+        (
+            e.iter().sum::<f64>() / e.len() as f64,
+            e.iter().cloned().fold(0.0, f64::max),
+        )
+    };
+    let p = CloudParams::default();
+    // exact on the clean plane, including the one-sided windows at the mask's edges
+    let (_, max) = err(&run(&clean, &p));
+    assert!(max < 1e-5, "{max}");
+    let raw = CloudParams {
+        plane_depth: false,
+        ..p
+    };
+    let (mean_raw, _) = err(&run(&noisy, &raw));
+    let (mean_fit, _) = err(&run(&noisy, &p));
+    assert!(mean_fit < 0.5 * mean_raw, "{mean_fit} vs {mean_raw}");
 }

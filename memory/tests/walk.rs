@@ -148,11 +148,13 @@ fn touching_parts_stay_separate_instances_across_views() {
         ([-0.75, -0.35, 1.1], [0.15, 0.0, 1.02]),
     ];
     let dir = tempfile::tempdir().unwrap();
+    // these washers are 2 cm deep boxes: the minimum extent says so
     let cfg = QueryConfig {
         cloud: CloudParams {
             erode_radius: 0,
             ..CloudParams::default()
         },
+        min_extent_m: 0.02,
         ..QueryConfig::default()
     };
     let mem = memory_of(dir.path(), &w, &views, 0.01, cfg);
@@ -269,10 +271,14 @@ fn flat_parts_seen_from_the_front_get_a_minimum_depth() {
     assert!(f.extents.min() < 1e-6, "{:?}", f.extents);
     assert!(!clio_quirk_contains(&f, &g.center));
     assert!(f.iou(&g) < 1e-4);
-    let mem = ObjectMemory::new(mem.into_store(), QueryConfig::default());
+    let cfg = QueryConfig::default();
+    let mem = ObjectMemory::new(mem.into_store(), cfg);
     let (r, _) = mem.resolve("picture", &[(0, 0.9)], &s).unwrap();
     let f = r.instances()[0].bbox;
-    assert!((f.extents.min() - 0.02).abs() < 1e-9);
+    assert!((f.extents.min() - cfg.min_extent_m).abs() < 1e-9);
     assert!(clio_quirk_contains(&f, &g.center) && clio_quirk_contains(&g, &f.center));
-    assert!(f.iou(&g) > 0.3, "IoU {}", f.iou(&g));
+    // the box grew behind the seen face (y = -0.01, camera at y = -1.5): it is the picture's
+    // 1 cm; grown about the face it would be half in front of the picture (IoU 1/3)
+    assert!((f.center.y + 0.005).abs() < 1e-6, "{:?}", f.center);
+    assert!(f.iou(&g) > 0.9, "IoU {}", f.iou(&g));
 }
