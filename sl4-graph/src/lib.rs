@@ -4,6 +4,7 @@
 pub mod align;
 pub mod error;
 pub mod factor;
+pub mod icp;
 pub mod init;
 pub mod io;
 pub mod lie;
