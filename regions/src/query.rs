@@ -7,7 +7,7 @@ use crate::error::{RegionsError, check_finite};
 use crate::gmm::{GmmParams, Split, gmm_split_with};
 use crate::propagate::{
     Propagated, PropagationParams, check_kappas, dot, normalized_query, propagate_adj,
-    propagate_many_adj,
+    propagate_from_adj,
 };
 
 /// Default minimum region size, in places. The paper gives no value; with 0.5 m tiles three places
@@ -200,17 +200,17 @@ pub fn query_detailed<G>(
 where
     G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable + GraphProp,
 {
-    // One query: P kappa runs in the same sweeps as P s instead of ahead of it.
-    RegionIndex::build(graph, place_stats, params, false)?.query_detailed(query_embedding)
+    RegionIndex::new(graph, place_stats, params)?.query_detailed(query_embedding)
 }
 
 /// A places graph and its statistics prepared for many region queries.
 ///
 /// Everything that does not depend on the query is done once in [`RegionIndex::new`]: the
 /// compressed adjacency, the checks of the statistics, and under [`Scoring::ConfidenceWeighted`]
-/// the propagated confidence `P kappa`. [`RegionIndex::query`] then scores, propagates `s` alone,
-/// splits and extracts components. Results are bit-identical to [`query`] on the same input (the
-/// propagation of several vectors in the same sweeps equals separate runs, bit for bit).
+/// the propagated confidence `P kappa`. [`RegionIndex::query`] then scores, propagates `s` alone
+/// (started from `(P kappa) c`, `c` the cosines, which is the fixed point wherever the cosines are
+/// locally constant), splits and extracts components. [`query`] builds an index and queries it
+/// once, so both give the same results.
 ///
 /// The index borrows the statistics: rebuild it when the places graph or the statistics change.
 ///
@@ -256,18 +256,6 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
     where
         G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
     {
-        Self::build(graph, place_stats, params, true)
-    }
-
-    fn build<G>(
-        graph: G,
-        place_stats: &'a [PlaceStat],
-        params: &Params,
-        prepare_confidence: bool,
-    ) -> Result<Self, RegionsError>
-    where
-        G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
-    {
         let adj = Adjacency::from_graph(graph);
         let n = adj.bound();
         if place_stats.len() != n {
@@ -302,7 +290,7 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
             kappas[i] = p.kappa;
         }
         check_kappas(&kappas)?;
-        let confidence = if prepare_confidence && params.scoring == Scoring::ConfidenceWeighted {
+        let confidence = if params.scoring == Scoring::ConfidenceWeighted {
             Some(propagate_adj(&adj, &kappas, &kappas, &params.propagation)?.values)
         } else {
             None
@@ -352,33 +340,27 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
         }
         let q = normalized_query(query_embedding, self.dim)?;
         let mut scores = vec![0.0; n];
+        let mut cosines = vec![0.0; n];
         for &i in &self.present {
             let p = &self.stats[i];
-            scores[i] = p.kappa * f64::from(dot(&p.mean, &q));
+            cosines[i] = f64::from(dot(&p.mean, &q));
+            scores[i] = p.kappa * cosines[i];
         }
         check_finite("scores", &scores)?;
         let kappas = &self.kappas;
         let (propagated, pk) = match (params.scoring, &self.confidence) {
-            (Scoring::Kappa, _) => (
+            (Scoring::ConfidenceWeighted, Some(pk)) => {
+                // Warm start x0 = (P kappa) c: exact where the cosines c are constant over a
+                // component (P is linear: P (kappa c) = c P kappa), so only the cosines' variation
+                // is left to propagate (on the bench graph 15 sweeps become 10).
+                let start: Vec<f64> = pk.iter().zip(&cosines).map(|(k, c)| k * c).collect();
+                let ps = propagate_from_adj(adj, &scores, kappas, &params.propagation, &start)?;
+                (ps, Some(pk.as_slice()))
+            }
+            _ => (
                 propagate_adj(adj, &scores, kappas, &params.propagation)?,
                 None,
             ),
-            (Scoring::ConfidenceWeighted, Some(pk)) => (
-                propagate_adj(adj, &scores, kappas, &params.propagation)?,
-                Some(std::borrow::Cow::Borrowed(pk.as_slice())),
-            ),
-            (Scoring::ConfidenceWeighted, None) => {
-                // P s and P kappa in the same sweeps
-                let mut both =
-                    propagate_many_adj(adj, &[&scores, kappas], kappas, &params.propagation)?;
-                let pk = both.pop().map(|p| std::borrow::Cow::Owned(p.values));
-                let ps = both.pop().ok_or(RegionsError::LengthMismatch {
-                    what: "scores",
-                    expected: 2,
-                    got: 0,
-                })?;
-                (ps, pk)
-            }
         };
         let (values, informed) = match (params.scoring, pk) {
             (Scoring::ConfidenceWeighted, Some(pk)) => {
