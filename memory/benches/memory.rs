@@ -162,6 +162,19 @@ fn benches(c: &mut Criterion) {
             )
         })
     });
+    // the same without the depth-edge test and the plane depth (their cost)
+    let no_edge = CloudParams {
+        depth_edge_tolerance: 0.0,
+        plane_depth: false,
+        ..params
+    };
+    c.bench_function("backproject_filter_640x480_no_edge_test", |b| {
+        b.iter(|| {
+            black_box(
+                backproject_mask(&mask, &depth, Some(&conf), 1.0, &kk, &pose, &no_edge).unwrap(),
+            )
+        })
+    });
     let raw = backproject_mask(
         &mask,
         &depth,

@@ -278,6 +278,7 @@ fn main() {
             noise: 0.02,
             room_weight: 0.3,
             seed,
+            ..EncoderOracleParams::default()
         },
     );
     let seg_params = SegmenterParams::default();

@@ -217,40 +217,76 @@ pub fn backproject_mask(
     let mut slot = vec![u32::MAX; gw * ch.div_ceil(stride)];
     let win = params.depth_edge_window as usize;
     let tol = params.depth_edge_tolerance;
-    let mut window: Vec<f32> = Vec::with_capacity((2 * win + 1) * (2 * win + 1));
+    let edge_on = (tol > 0.0 || params.plane_depth) && win > 0;
+    // depth of the usable pixels of the uneroded mask (NaN elsewhere), for the window tests
+    let ud: Vec<f32> = if edge_on {
+        let mut ud = vec![f32::NAN; cw * ch];
+        for cv in 0..ch {
+            for cu in 0..cw {
+                if usable_in(base_mask, cu, cv) {
+                    ud[cv * cw + cu] = depth.data[(cv + v0) * wu + cu + u0];
+                }
+            }
+        }
+        ud
+    } else {
+        Vec::new()
+    };
+    let mut window: Vec<(f64, f64, f64)> = Vec::with_capacity((2 * win + 1) * (2 * win + 1));
+    let mut wd: Vec<f32> = Vec::with_capacity(window.capacity());
     for cv in (0..ch).step_by(stride) {
         for cu in (0..cw).step_by(stride) {
             if !usable(cu, cv) {
                 continue;
             }
             let mut d = depth.data[(cv + v0) * wu + cu + u0];
-            if (tol > 0.0 || params.plane_depth) && win > 0 {
-                // median depth of the usable pixels of the (uneroded) mask around it
+            if edge_on {
                 window.clear();
+                wd.clear();
                 for wv in cv.saturating_sub(win)..(cv + win + 1).min(ch) {
-                    for wu_ in cu.saturating_sub(win)..(cu + win + 1).min(cw) {
-                        if usable_in(base_mask, wu_, wv) {
-                            window.push(depth.data[(wv + v0) * wu + wu_ + u0]);
+                    let row = &ud[wv * cw..(wv + 1) * cw];
+                    for (x, &dd) in row
+                        .iter()
+                        .enumerate()
+                        .take((cu + win + 1).min(cw))
+                        .skip(cu.saturating_sub(win))
+                    {
+                        if dd.is_finite() {
+                            window.push((
+                                x as f64 - cu as f64,
+                                wv as f64 - cv as f64,
+                                f64::from(dd),
+                            ));
+                            wd.push(dd);
                         }
                     }
                 }
-                let mid = window.len() / 2;
-                let m = f64::from(*window.select_nth_unstable_by(mid, f32::total_cmp).1);
-                let tol_m = if tol > 0.0 { tol * m } else { f64::INFINITY };
+                // median depth of the usable mask pixels around it; a window whose depths
+                // all lie within tol of their minimum needs no median: the test passes, and
+                // every pixel enters the plane fit
+                let (lo, hi) = wd.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |a, &x| {
+                    (a.0.min(x), a.1.max(x))
+                });
+                let smooth = f64::from(hi - lo) <= tol * f64::from(lo);
+                let (m, tol_m) = if smooth {
+                    (f64::from(d), f64::INFINITY)
+                } else {
+                    let mid = wd.len() / 2;
+                    let m = f64::from(*wd.select_nth_unstable_by(mid, f32::total_cmp).1);
+                    (m, if tol > 0.0 { tol * m } else { f64::INFINITY })
+                };
                 if (f64::from(d) - m).abs() > tol_m {
                     continue;
                 }
-                if params.plane_depth {
-                    let fit = plane_depth(win, cu, cv, cw, ch, |x, y| {
-                        if !usable_in(base_mask, x, y) {
-                            return None;
-                        }
-                        let dd = f64::from(depth.data[(y + v0) * wu + x + u0]);
-                        ((dd - m).abs() <= tol_m).then_some(dd)
-                    });
-                    if let Some(f) = fit {
-                        d = f as f32;
-                    }
+                if params.plane_depth
+                    && let Some(f) = plane_depth(
+                        window
+                            .iter()
+                            .copied()
+                            .filter(|&(_, _, dd)| (dd - m).abs() <= tol_m),
+                    )
+                {
+                    d = f as f32;
                 }
             }
             let (u, v) = ((cu + u0) as u32, (cv + v0) as u32);
@@ -292,47 +328,39 @@ pub fn backproject_mask(
     Ok(cloud)
 }
 
-/// Depth at window centre `(cu, cv)` of the plane `1/d = a + b du + c dv` fitted by least squares
-/// to the pixels of the `(2w+1)^2` window (clipped to `cw x ch`) for which `depth(x, y)` is some;
-/// `None` with fewer than 6 of them, a singular system or a non-positive result.
-fn plane_depth(
-    w: usize,
-    cu: usize,
-    cv: usize,
-    cw: usize,
-    ch: usize,
-    depth: impl Fn(usize, usize) -> Option<f64>,
-) -> Option<f64> {
+/// Depth at the window centre (`du = dv = 0`) of the plane `1/d = a + b du + c dv` fitted by
+/// least squares to `(du, dv, d)` samples; `None` with fewer than 6 of them, a near-singular
+/// system or a non-positive result.
+fn plane_depth(samples: impl Iterator<Item = (f64, f64, f64)>) -> Option<f64> {
     // normal equations of [1 du dv] x = 1/d
     let (mut n, mut su, mut sv, mut suu, mut svv, mut suv) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut r0, mut ru, mut rv) = (0.0f64, 0.0, 0.0);
-    for y in cv.saturating_sub(w)..(cv + w + 1).min(ch) {
-        for x in cu.saturating_sub(w)..(cu + w + 1).min(cw) {
-            let Some(d) = depth(x, y) else { continue };
-            if !(d > 0.0) {
-                continue;
-            }
-            let (du, dv, z) = (x as f64 - cu as f64, y as f64 - cv as f64, 1.0 / d);
-            n += 1.0;
-            su += du;
-            sv += dv;
-            suu += du * du;
-            svv += dv * dv;
-            suv += du * dv;
-            r0 += z;
-            ru += du * z;
-            rv += dv * z;
+    for (du, dv, d) in samples {
+        if !(d > 0.0) {
+            continue;
         }
+        let z = 1.0 / d;
+        n += 1.0;
+        su += du;
+        sv += dv;
+        suu += du * du;
+        svv += dv * dv;
+        suv += du * dv;
+        r0 += z;
+        ru += du * z;
+        rv += dv * z;
     }
     if n < 6.0 {
         return None;
     }
-    let a = nalgebra::Matrix3::new(n, su, sv, su, suu, suv, sv, suv, svv);
-    let x = a.lu().solve(&nalgebra::Vector3::new(r0, ru, rv))?;
-    if !(a.determinant().abs() > 1e-9 * n * n * n) {
+    // Cramer's rule for the first unknown of the symmetric system
+    let det = n * (suu * svv - suv * suv) - su * (su * svv - suv * sv) + sv * (su * suv - suu * sv);
+    if !(det.abs() > 1e-9 * n * n * n) {
         return None;
     }
-    let inv = x[0];
+    let inv = (r0 * (suu * svv - suv * suv) - su * (ru * svv - suv * rv)
+        + sv * (ru * suv - suu * rv))
+        / det;
     (inv > 0.0 && inv.is_finite()).then(|| 1.0 / inv)
 }
 
