@@ -182,6 +182,7 @@ pub fn demo_encoder_params(seed: u64) -> EncoderOracleParams {
         noise: 0.02,
         room_weight: 0.3,
         seed,
+        ..EncoderOracleParams::default()
     }
 }
 

@@ -115,7 +115,7 @@ pub use geometry::{Footprint, Material, OrientedBox, Primitive, Rect, Shape, Sur
 pub use ids::{ClassId, InstanceId, RoomId};
 pub use oracle::{
     EncoderOracle, EncoderOracleParams, GfmOracle, GfmParams, GfmSubmap, HashingEmbedder,
-    LabelEmbedder, Segment, SegmenterOracle, SegmenterParams,
+    LabelEmbedder, RoomLabel, Segment, SegmenterOracle, SegmenterParams,
 };
 pub use render::{Frame, RayHit, cast_ray, instance_at_pixel, render};
 pub use trajectory::{TrajectoryParams, TrajectoryPose};

@@ -183,6 +183,8 @@ pub struct EncoderOracleParams {
     pub room_weight: f32,
     /// Seed of the noise (combined with the frame index, so a frame always gets the same noise).
     pub seed: u64,
+    /// Which room names the structure pixels carry (default [`RoomLabel::Camera`]).
+    pub room_label: RoomLabel,
 }
 
 impl Default for EncoderOracleParams {
@@ -191,8 +193,22 @@ impl Default for EncoderOracleParams {
             noise: 0.05,
             room_weight: 1.0,
             seed: 0,
+            room_label: RoomLabel::default(),
         }
     }
+}
+
+/// The room name that [`EncoderOracle`] mixes in for structure pixels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum RoomLabel {
+    /// The room the camera stands in (a view from the kitchen into the living room reads
+    /// "kitchen").
+    #[default]
+    Camera,
+    /// The rooms whose floor the frame shows, in proportion to their visible floor pixels (the
+    /// camera's room when no floor is visible): the view from the kitchen into the living room
+    /// reads mostly "living room", as an image encoder that only sees the pixels would.
+    Visible,
 }
 
 /// Stand-in for a CLIP-like image/text encoder (not a model).
@@ -200,7 +216,8 @@ impl Default for EncoderOracleParams {
 /// Image embedding of a frame: `normalize(sum_c a_c e(label_c) + w a_room e(room) + n)`, where `a_c`
 /// is the number of pixels showing class `c` (a part's pixels count for its own class and for every
 /// class it is part of: a washer pixel counts for "washer" and "heart"), `a_room` the number of
-/// structure pixels (no object) labelled with the room the camera is in, `w = room_weight`, and `n`
+/// structure pixels (no object) labelled with a room ([`RoomLabel`]: the camera's, or the rooms whose
+/// floor is visible weighted by their share of the visible floor), `w = room_weight`, and `n`
 /// Gaussian noise of norm about `noise`. Text embedding = `e(text)`.
 pub struct EncoderOracle<E: LabelEmbedder> {
     embedder: E,
@@ -265,12 +282,33 @@ impl<E: LabelEmbedder> EncoderOracle<E> {
                 }
             }
         }
-        let t = world_from_camera.translation.vector;
-        if let Some(room) = world.room_at(t.x, t.y).and_then(|r| world.room(r)) {
-            let e = self.embedder.embed(&room.name);
-            let w = (structure * self.params.room_weight as f64 / total) as f32;
-            for (a, b) in v.iter_mut().zip(&e) {
-                *a += w * b;
+        // Room names of the structure pixels, with their shares.
+        let mut shares: Vec<(crate::ids::RoomId, f64)> = Vec::new();
+        if self.params.room_label == RoomLabel::Visible {
+            let mut floor: BTreeMap<u16, f64> = BTreeMap::new();
+            for (&r, &i) in frame.room.iter().zip(&frame.instance) {
+                if r != 0 && i == 0 {
+                    *floor.entry(r).or_insert(0.0) += 1.0;
+                }
+            }
+            let n: f64 = floor.values().sum();
+            shares.extend(
+                floor
+                    .into_iter()
+                    .map(|(r, c)| (crate::ids::RoomId(r), c / n)),
+            );
+        }
+        if shares.is_empty() {
+            let t = world_from_camera.translation.vector;
+            shares.extend(world.room_at(t.x, t.y).map(|r| (r, 1.0)));
+        }
+        for (r, share) in shares {
+            if let Some(room) = world.room(r) {
+                let e = self.embedder.embed(&room.name);
+                let w = (structure * self.params.room_weight as f64 * share / total) as f32;
+                for (a, b) in v.iter_mut().zip(&e) {
+                    *a += w * b;
+                }
             }
         }
         if self.params.noise > 0.0 {

@@ -8,8 +8,8 @@ use nalgebra::{Isometry3, Vector4};
 use sim::oracle::cosine;
 use sim::{
     EncoderOracle, EncoderOracleParams, Frame, GfmOracle, GfmParams, HashingEmbedder, Intrinsics,
-    LabelEmbedder, SegmenterOracle, SegmenterParams, TrajectoryParams, TrajectoryPose, World,
-    WorldParams, render,
+    LabelEmbedder, RoomLabel, SegmenterOracle, SegmenterParams, TrajectoryParams, TrajectoryPose,
+    World, WorldParams, render,
 };
 
 fn fixture() -> &'static (World, Vec<TrajectoryPose>) {
@@ -122,6 +122,60 @@ fn encoder_image_embedding_is_nearest_to_the_room_label() {
         right * 100 >= total * 95,
         "{right} of {total} nearest to their room"
     );
+}
+
+#[test]
+/// `RoomLabel::Visible`: a view whose floor lies mostly in another room than the camera's reads
+/// as that room; with `RoomLabel::Camera` it reads as the camera's room. Checked on every such
+/// trajectory view (visible floor >= 80 % in one other room, no object pixel, so only the room
+/// term and the noise make the embedding).
+fn visible_room_label_follows_the_floor_in_view() {
+    let (w, t) = fixture();
+    let k = Intrinsics::default().scaled(0.25);
+    let params = |room_label| EncoderOracleParams {
+        noise: 0.0,
+        room_label,
+        ..EncoderOracleParams::default()
+    };
+    let camera = EncoderOracle::new(HashingEmbedder::default(), params(RoomLabel::Camera));
+    let visible = EncoderOracle::new(HashingEmbedder::default(), params(RoomLabel::Visible));
+    let mut checked = 0;
+    for (i, p) in t.iter().enumerate().step_by(3) {
+        let Some(here) = p.room else { continue };
+        let f = render(w, &k, &p.world_from_camera);
+        let mut floor = std::collections::BTreeMap::<u16, usize>::new();
+        for &r in f.room.iter().filter(|&&r| r != 0) {
+            *floor.entry(r).or_default() += 1;
+        }
+        let n: usize = floor.values().sum();
+        let Some((&other, &c)) = floor.iter().max_by_key(|e| *e.1) else {
+            continue;
+        };
+        let (here_name, other_name) = (
+            &w.room(here).unwrap().name,
+            &w.room(sim::RoomId(other)).unwrap().name,
+        );
+        if other == here.0
+            || here_name == other_name
+            || c * 10 < n * 8
+            || f.instance.iter().any(|&x| x != 0)
+        {
+            continue;
+        }
+        let (eh, eo) = (
+            camera.text_embedding(here_name),
+            camera.text_embedding(other_name),
+        );
+        let ec = camera.image_embedding(w, &f, &p.world_from_camera, i as u64);
+        let ev = visible.image_embedding(w, &f, &p.world_from_camera, i as u64);
+        assert!(cosine(&ec, &eh) > 0.99, "camera label, view {i}");
+        assert!(
+            cosine(&ev, &eo) > cosine(&ev, &eh) + 0.3,
+            "visible label, view {i}"
+        );
+        checked += 1;
+    }
+    assert!(checked >= 3, "{checked} views looking into another room");
 }
 
 fn submap_frames(
