@@ -82,6 +82,11 @@ pub struct GraphConfig {
     pub loops_per_submap: usize,
     /// How consecutive submaps are aligned on their shared overlap frame.
     pub alignment: AlignmentMethod,
+    /// Refine the geometry model's relative pose of a loop pair on the two depth maps (the ICP of
+    /// [`MappingConfig::refine_keyframes`], same parameters) before the pair is verified. Off by
+    /// default: on the demo (seed 0) it left the trajectory error unchanged (0.0651 m) for
+    /// ~10 ms per submap.
+    pub loop_refine_pair: bool,
 }
 
 /// Between-submap alignment on the shared overlap frame (VGGT-SLAM).
@@ -110,6 +115,7 @@ impl Default for GraphConfig {
             loop_min_inlier_ratio: 0.5,
             loops_per_submap: 2,
             alignment: AlignmentMethod::ScaleOnly,
+            loop_refine_pair: false,
         }
     }
 }
@@ -121,12 +127,44 @@ pub struct MappingConfig {
     /// Camera height above the ground (m): fixes the metric scale and the gravity direction of the
     /// first submap from its ground-plane fit (the simulator's robot: 0.9 m).
     pub camera_height_m: f64,
+    /// Refine the GFM's keyframe poses inside each submap by aligning every keyframe's depth to
+    /// its predecessor's (point-to-plane ICP on block points, `sl4_graph::icp`), the submap's
+    /// first frame held fixed ([`crate::pipeline::refine_keyframe_poses`]). Projective maps only;
+    /// a submap whose relative keyframe poses are not rigid is left as the GFM gave it.
+    pub refine_keyframes: bool,
+    /// Block size (pixels) of the points the refinement aligns (each the mean of the block's
+    /// pixels, sampled every [`MappingConfig::refine_pixel_step`]).
+    pub refine_block: usize,
+    /// Pixel step inside a block (1 = every pixel).
+    pub refine_pixel_step: usize,
+    /// Every n-th block of the moving frame takes part in its alignment (in both directions).
+    pub refine_source_step: usize,
+    /// Gauss-Newton iterations of one keyframe pair's alignment at most.
+    pub refine_iterations: usize,
+    /// Sigma of a block point along its normal, relative to its depth. Larger than the depth
+    /// noise of a block mean: neighbouring residuals are correlated (shared normals, blocks that
+    /// straddle small parts), so the data's information is discounted.
+    pub refine_point_sigma: f64,
+    /// Sigma (rad) of the GFM's relative rotation between consecutive keyframes: the prior the
+    /// alignment starts from and falls back to where the depth leaves a direction unobserved.
+    pub refine_prior_rotation: f64,
+    /// Sigma of the GFM's relative translation between consecutive keyframes, relative to the
+    /// median depth of the pair (the submap's unit is arbitrary).
+    pub refine_prior_translation: f64,
 }
 
 impl Default for MappingConfig {
     fn default() -> Self {
         Self {
             camera_height_m: 0.9,
+            refine_keyframes: true,
+            refine_block: 8,
+            refine_pixel_step: 2,
+            refine_source_step: 1,
+            refine_iterations: 4,
+            refine_point_sigma: 0.005,
+            refine_prior_rotation: 0.001,
+            refine_prior_translation: 0.001,
         }
     }
 }

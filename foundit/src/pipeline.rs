@@ -263,9 +263,16 @@ fn pair_overlap(a: &crate::source::FrameGeometry, b: &crate::source::FrameGeomet
         return 0.0;
     };
     let m = b_from_l * a.submap_from_camera;
-    let thr = percentile(a.confidence.iter().copied(), 25.0).unwrap_or(f32::NEG_INFINITY);
-    let (mut tried, mut good) = (0usize, 0usize);
     let wa = ka.width as usize;
+    // the percentile of the stride-4 grid that is tested (a uniform sample of the frame)
+    let grid = (0..ka.height as usize).step_by(4).flat_map(|v| {
+        a.confidence[v * wa..(v + 1) * wa]
+            .iter()
+            .step_by(4)
+            .copied()
+    });
+    let thr = percentile(grid, 25.0).unwrap_or(f32::NEG_INFINITY);
+    let (mut tried, mut good) = (0usize, 0usize);
     for v in (0..ka.height as usize).step_by(4) {
         for u in (0..wa).step_by(4) {
             let i = v * wa + u;
@@ -365,6 +372,8 @@ pub struct Mapper {
     timings: Vec<SubmapTiming>,
     /// Background-writer milliseconds already attributed to earlier submaps.
     writer_ms_seen: f64,
+    /// What the within-submap refinement did to the last submap (not saved).
+    last_refine: RefineReport,
     dim: usize,
     source: serde_json::Value,
     finished: bool,
@@ -468,6 +477,169 @@ pub fn percentile_in_place(values: &mut [f32], p: f64) -> Option<f32> {
     Some(*x)
 }
 
+/// What [`refine_keyframe_poses`] did to one submap.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct RefineReport {
+    /// Consecutive keyframe pairs aligned (the others kept the GFM's relative pose).
+    pub aligned: usize,
+    /// Consecutive keyframe pairs in the submap.
+    pub pairs: usize,
+    /// Mean fraction of the source points associated, over the aligned pairs.
+    pub mean_overlap: f64,
+    /// Whether the submap's relative keyframe poses were rigid (refinable) at all.
+    pub rigid: bool,
+}
+
+/// `a⁻¹ b` as a rigid transform, when it is one (a GFM's poses inside one submap differ by rigid
+/// motions, its projective distortion being common to all of them).
+fn rigid_between(a: &Matrix4<f64>, b: &Matrix4<f64>) -> Option<Isometry3<f64>> {
+    let m = a.try_inverse()? * b;
+    let w = m[(3, 3)];
+    if w.is_nan() || w.abs() <= 1e-12 {
+        return None;
+    }
+    let m = m / w;
+    let bottom = m[(3, 0)].abs() + m[(3, 1)].abs() + m[(3, 2)].abs();
+    let r = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let scale = r.determinant().cbrt();
+    if bottom > 1e-6
+        || (scale - 1.0).abs() > 1e-4
+        || (r.transpose() * r - nalgebra::Matrix3::identity()).norm() > 1e-4
+    {
+        return None;
+    }
+    let rot = Rotation3::from_matrix_eps(&r, 1e-12, 20, Rotation3::identity());
+    Some(Isometry3::from_parts(
+        nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+    ))
+}
+
+/// `items.iter().map(f)` on up to `threads` scoped threads (contiguous chunks, order kept).
+fn par_map<T: Sync, R: Send>(items: &[T], threads: usize, f: &(impl Fn(&T) -> R + Sync)) -> Vec<R> {
+    if threads <= 1 || items.len() < 2 {
+        return items.iter().map(f).collect();
+    }
+    let chunk = items.len().div_ceil(threads);
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = items
+            .chunks(chunk)
+            .skip(1)
+            .map(|c| scope.spawn(move || c.iter().map(f).collect::<Vec<R>>()))
+            .collect();
+        let mut out: Vec<R> = items[..chunk.min(items.len())].iter().map(f).collect();
+        for h in handles {
+            match h.join() {
+                Ok(v) => out.extend(v),
+                Err(e) => std::panic::resume_unwind(e),
+            }
+        }
+        out
+    })
+}
+
+/// Within-submap refinement of the keyframe poses (`submap_from_camera`): each keyframe's depth
+/// (pixels with confidence above `threshold`) is aligned to its predecessor's by point-to-plane
+/// ICP ([`sl4_graph::icp::align`], block points, a prior around the GFM's relative pose), and
+/// the poses are chained from the first keyframe, which keeps its pose (the overlap frame the
+/// previous submap is aligned to): `P'_0 = P_0`, `P'_j = P'_{j-1} T_{j-1 <- j}`. A pair that
+/// does not align keeps the GFM's relative pose; a submap whose relative poses are not rigid is
+/// left unchanged. The depth maps of a GFM are far more self-consistent than its per-frame
+/// poses (which drift along the batch), so this removes most of that drift.
+pub fn refine_keyframe_poses(
+    keyframes: &mut [KeyframeInput],
+    threshold: f32,
+    config: &crate::config::MappingConfig,
+) -> RefineReport {
+    let frames: Vec<(&[f32], &[f32], &memory::Intrinsics)> = keyframes
+        .iter()
+        .map(|k| (k.depth.as_slice(), k.confidence.as_slice(), &k.intrinsics))
+        .collect();
+    let mut poses: Vec<Matrix4<f64>> = keyframes.iter().map(|k| k.submap_from_camera).collect();
+    let report = refine_poses(&frames, &mut poses, threshold, config);
+    for (k, p) in keyframes.iter_mut().zip(poses) {
+        k.submap_from_camera = p;
+    }
+    report
+}
+
+/// [`refine_keyframe_poses`] on frames given as (depth, confidence, intrinsics) and their poses.
+fn refine_poses(
+    frames: &[(&[f32], &[f32], &memory::Intrinsics)],
+    poses: &mut [Matrix4<f64>],
+    threshold: f32,
+    config: &crate::config::MappingConfig,
+) -> RefineReport {
+    use sl4_graph::icp::{BlockCloud, IcpParams, Pinhole, align};
+    let n = frames.len().min(poses.len());
+    let mut report = RefineReport {
+        pairs: n.saturating_sub(1),
+        ..RefineReport::default()
+    };
+    let rel: Option<Vec<Isometry3<f64>>> = (1..n)
+        .map(|j| rigid_between(&poses[j - 1], &poses[j]))
+        .collect();
+    let Some(mut rel) = rel else {
+        return report;
+    };
+    report.rigid = true;
+    let params = IcpParams {
+        block: config.refine_block.max(1),
+        pixel_step: config.refine_pixel_step.max(1),
+        source_step: config.refine_source_step.max(1),
+        max_iterations: config.refine_iterations,
+        point_sigma: config.refine_point_sigma,
+        prior_rotation_sigma: config.refine_prior_rotation,
+        ..IcpParams::default()
+    };
+    let cloud = |f: &(&[f32], &[f32], &memory::Intrinsics)| {
+        let (depth, conf, k) = *f;
+        let cam = Pinhole {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            width: k.width as usize,
+            height: k.height as usize,
+            offset: k.pixel_centre.offset(),
+        };
+        BlockCloud::new(depth, cam, &params, |i| {
+            conf.get(i).is_some_and(|c| *c > threshold)
+        })
+    };
+    // Both stages split into contiguous halves over two threads (the clouds, then the pairs).
+    let threads = std::thread::available_parallelism()
+        .map(|t| t.get())
+        .unwrap_or(1)
+        .clamp(1, 2);
+    let clouds: Vec<BlockCloud> = par_map(&frames[..n], threads, &cloud);
+    let pair = |j: usize, r: &Isometry3<f64>| {
+        let z = clouds[j].median_depth()?;
+        let params = IcpParams {
+            prior_translation_sigma: config.refine_prior_translation * z,
+            ..params.clone()
+        };
+        align(&clouds[j], &clouds[j + 1], r, &params)
+    };
+    let indexed: Vec<(usize, Isometry3<f64>)> = rel.iter().copied().enumerate().collect();
+    let results = par_map(&indexed, threads, &|(j, r)| pair(*j, r));
+    let mut overlap = 0.0;
+    for (r, res) in rel.iter_mut().zip(results) {
+        if let Some(res) = res {
+            *r = res.target_from_source;
+            report.aligned += 1;
+            overlap += res.overlap;
+        }
+    }
+    if report.aligned > 0 {
+        report.mean_overlap = overlap / report.aligned as f64;
+    }
+    for j in 1..n {
+        poses[j] = poses[j - 1] * rel[j - 1].to_homogeneous();
+    }
+    report
+}
+
 impl Mapper {
     /// A new, empty map in the folder `dir` (created; it must not hold a map yet), for embeddings
     /// of `dim`. The empty state is saved at once, so the folder is a map from the start.
@@ -501,6 +673,7 @@ impl Mapper {
             keyframes: Vec::new(),
             timings: Vec::new(),
             writer_ms_seen: 0.0,
+            last_refine: RefineReport::default(),
             dim,
             source: serde_json::Value::Null,
             finished: false,
@@ -656,6 +829,7 @@ impl Mapper {
             keyframes: file.keyframes,
             timings: file.timings,
             writer_ms_seen: 0.0,
+            last_refine: RefineReport::default(),
             dim: file.dim,
             source: file.source,
             finished: file.finished,
@@ -806,6 +980,12 @@ impl Mapper {
         }
     }
 
+    /// What the within-submap keyframe refinement did to the last submap added in this process
+    /// ([`refine_keyframe_poses`]).
+    pub fn last_refine(&self) -> RefineReport {
+        self.last_refine
+    }
+
     /// Number of submaps.
     pub fn submap_count(&self) -> usize {
         self.submaps.len()
@@ -832,7 +1012,7 @@ impl Mapper {
     }
 
     /// Adds one submap: mapping, memory, places (see the module doc).
-    pub fn add_submap(&mut self, input: SubmapInput) -> Result<SubmapTiming> {
+    pub fn add_submap(&mut self, mut input: SubmapInput) -> Result<SubmapTiming> {
         if input.keyframes.is_empty() {
             return Err(PipelineError::Input(
                 "a submap needs at least one keyframe".into(),
@@ -890,10 +1070,17 @@ impl Mapper {
         } else {
             thr
         };
+        // Keyframe poses inside the submap, refined on the depth (before anything uses them).
+        if self.anchoring == Anchoring::Projective && self.config.mapping.refine_keyframes {
+            self.last_refine =
+                refine_keyframe_poses(&mut input.keyframes, thr, &self.config.mapping);
+        }
         let mut ground: Vec<GroundPoint> = Vec::new();
         let mut other: Vec<Point3<f64>> = Vec::new();
         let mut first = FrameSamples::default();
         let mut last = FrameSamples::default();
+        type Sample = (usize, Vector3<f64>, f32, Point3<f64>);
+        let (mut first_px, mut last_px): (Vec<Sample>, Vec<Sample>) = (Vec::new(), Vec::new());
         let nk = input.keyframes.len();
         for (i, kf) in input.keyframes.iter().enumerate() {
             let k = &kf.intrinsics;
@@ -922,10 +1109,10 @@ impl Mapper {
                     };
                     // Every finite pixel of the overlap frames takes part in the scale estimate
                     // (its fall-backs use the unconfident ones); only confident pixels make points.
-                    for (cond, fs) in [(i == 0, &mut first), (i + 1 == nk, &mut last)] {
+                    // (pixels come in increasing index order: the maps are bulk-built below)
+                    for (cond, fs) in [(i == 0, &mut first_px), (i + 1 == nk, &mut last_px)] {
                         if cond {
-                            fs.camera.insert(idx, (xc.coords, kf.confidence[idx]));
-                            fs.submap.insert(idx, x);
+                            fs.push((idx, xc.coords, kf.confidence[idx], x));
                         }
                     }
                     if kf.confidence[idx] <= thr {
@@ -947,6 +1134,10 @@ impl Mapper {
             }
         }
 
+        for (fs, px) in [(&mut first, first_px), (&mut last, last_px)] {
+            fs.camera = px.iter().map(|&(i, c, w, _)| (i, (c, w))).collect();
+            fs.submap = px.into_iter().map(|(i, _, _, x)| (i, x)).collect();
+        }
         first.submap_from_camera = input.keyframes[0].submap_from_camera;
         first.threshold = thr;
         last.submap_from_camera = input.keyframes[nk - 1].submap_from_camera;
@@ -1146,7 +1337,36 @@ impl Mapper {
                 pair.len()
             )));
         }
-        let (gn, go) = (&pair[0], &pair[1]);
+        let (gn, mut go) = (&pair[0], &pair[1]);
+        // The pair run's relative pose, refined on the two depth maps like a submap's keyframes.
+        let refined;
+        if self.config.graph.loop_refine_pair {
+            let thr = percentile(
+                gn.confidence.iter().chain(&go.confidence).copied(),
+                self.config.submap.confidence_percentile,
+            )
+            .unwrap_or(f32::NEG_INFINITY);
+            let frames = [
+                (
+                    gn.depth.as_slice(),
+                    gn.confidence.as_slice(),
+                    &gn.intrinsics,
+                ),
+                (
+                    go.depth.as_slice(),
+                    go.confidence.as_slice(),
+                    &go.intrinsics,
+                ),
+            ];
+            let mut poses = [gn.submap_from_camera, go.submap_from_camera];
+            if refine_poses(&frames, &mut poses, thr, &self.config.mapping).aligned == 1 {
+                refined = crate::source::FrameGeometry {
+                    submap_from_camera: poses[1],
+                    ..go.clone()
+                };
+                go = &refined;
+            }
+        }
         let overlap = pair_overlap(gn, go);
         if overlap < self.config.graph.loop_min_inlier_ratio {
             return Ok(None);
@@ -1233,13 +1453,17 @@ impl Mapper {
                 depth.data.len()
             )));
         }
-        let thr_pair = percentile(
-            g.confidence.iter().copied(),
-            self.config.submap.confidence_percentile,
-        )
-        .unwrap_or(f32::NEG_INFINITY);
         let w = intr.width as usize;
         let stride = self.config.submap.point_stride.max(1);
+        // the percentile of the pixel grid that is used (a uniform sample of the frame)
+        let grid = (0..intr.height as usize).step_by(stride).flat_map(|v| {
+            g.confidence[v * w..(v + 1) * w]
+                .iter()
+                .step_by(stride)
+                .copied()
+        });
+        let thr_pair =
+            percentile(grid, self.config.submap.confidence_percentile).unwrap_or(f32::NEG_INFINITY);
         let mut pixels = Vec::new();
         for v in (0..intr.height as usize).step_by(stride) {
             for u in (0..w).step_by(stride) {
