@@ -72,9 +72,12 @@ pub struct QueryConfig {
     /// A candidate whose camera centre lies within this distance (metres) of one where the
     /// segmenter found nothing, looking within [`Self::empty_view_angle_deg`] of its direction,
     /// is skipped as a near-duplicate view: consecutive keyframes rank alike, and without this
-    /// the walk spends its segmenter calls on one viewpoint (our choice: 0.5 m; 0 disables).
+    /// the walk spends its segmenter calls on one viewpoint. Our choice: 1.0 m (with 30 degrees);
+    /// on the sim's apartment with ground-truth poses and depth (example `gt_world`, seed 0),
+    /// 0.5 m / 20 degrees gave strict recall 0.762 in 724 calls, 1.0 m / 30 degrees 0.778 in 663
+    /// (the mugs and the second desk found), 1.5 m / 45 degrees 0.770 in 555; 0 disables.
     pub empty_view_radius_m: f64,
-    /// See [`Self::empty_view_radius_m`] (our choice: 20 degrees).
+    /// See [`Self::empty_view_radius_m`] (our choice: 30 degrees).
     pub empty_view_angle_deg: f64,
     /// A candidate whose frustum sees a mapped instance is skipped (the paper's rule) only when
     /// it looks at the instance within this angle of a direction the instance was already seen
@@ -83,6 +86,13 @@ pub struct QueryConfig {
     /// fridges, stoves and wardrobes seen once were a few centimetres deep instead of 0.6 to 1 m,
     /// and their strict recall failed on that. 180 restores the paper's rule (our choice: 60).
     pub revisit_angle_deg: f64,
+    /// A candidate that sees a mapped instance from a side it was seen from is still segmented
+    /// when every mask of the instance touched the image border (the views cut it off) and all
+    /// eight corners of its box project into this candidate's image at least this fraction of
+    /// the image size inside the border: it shows the instance whole, or more of it. The sim's
+    /// camera is 0.9 m high: close views cut off wardrobes and bookshelves at the top and their
+    /// boxes came out 0.63 of their height (our choice: 0.05; 0 disables).
+    pub truncated_margin: f64,
 }
 
 impl Default for QueryConfig {
@@ -101,9 +111,10 @@ impl Default for QueryConfig {
             fuse_mask_agreement: 0.5,
             occlusion_tolerance: 0.05,
             max_instance_points: 20_000,
-            empty_view_radius_m: 0.5,
-            empty_view_angle_deg: 20.0,
+            empty_view_radius_m: 1.0,
+            empty_view_angle_deg: 30.0,
             revisit_angle_deg: 60.0,
+            truncated_margin: 0.05,
         }
     }
 }
@@ -122,6 +133,10 @@ pub struct Observation {
     pub similarity: f32,
     /// Filtered points in the keyframe's camera frame.
     pub camera_points: Vec<Point3<f64>>,
+    /// The mask touches the image border: the view cut the object off (older cache files
+    /// without it read as false).
+    #[serde(default)]
+    pub truncated: bool,
 }
 
 /// One object instance: dense points, oriented box and where it was seen.
@@ -142,6 +157,45 @@ impl ObjectInstance {
     pub fn keyframes(&self) -> impl Iterator<Item = KeyframeId> + '_ {
         self.observations.iter().map(|o| o.keyframe)
     }
+
+    /// Whether every view of it cut it off at the image border (so its box may be short).
+    pub fn truncated(&self) -> bool {
+        !self.observations.is_empty() && self.observations.iter().all(|o| o.truncated)
+    }
+}
+
+/// Whether `mask` has a set pixel on the image border.
+fn touches_border(mask: &crate::image::Mask) -> bool {
+    let (w, h) = (mask.width as usize, mask.height as usize);
+    if w == 0 || h == 0 {
+        return false;
+    }
+    let d = &mask.data;
+    d[..w].iter().any(|&x| x)
+        || d[(h - 1) * w..].iter().any(|&x| x)
+        || (0..h).any(|v| d[v * w] || d[v * w + w - 1])
+}
+
+/// Whether all eight corners of `bbox` project in front of the camera and inside the image
+/// shrunk by `margin` (a fraction of its size on every side).
+fn box_inside_view(
+    bbox: &OrientedBox,
+    camera_from_world: &Matrix4<f64>,
+    intrinsics: &crate::image::Intrinsics,
+    margin: f64,
+) -> bool {
+    let (w, h) = (f64::from(intrinsics.width), f64::from(intrinsics.height));
+    bbox.corners().iter().all(|k| {
+        let Some(p) = transform_point(camera_from_world, k) else {
+            return false;
+        };
+        if !(p.z > 1e-6) {
+            return false;
+        }
+        let u = intrinsics.fx * p.x / p.z + intrinsics.cx;
+        let v = intrinsics.fy * p.y / p.z + intrinsics.cy;
+        u >= margin * w && u <= (1.0 - margin) * w && v >= margin * h && v <= (1.0 - margin) * h
+    })
 }
 
 /// The answer to an object query.
@@ -603,7 +657,17 @@ impl ObjectMemory {
                     depth.as_ref(),
                     tol,
                 ) {
-                    if self.seen_from_this_side(i, this_view.map(|v| v.0))? {
+                    // an instance cut off by the image border in every view is not seen whole:
+                    // a view that holds its whole box with a margin shows what lies beyond it
+                    let cut_off = cfg.truncated_margin > 0.0
+                        && i.truncated()
+                        && box_inside_view(
+                            &i.bbox,
+                            &camera_from_world,
+                            &meta.intrinsics,
+                            cfg.truncated_margin,
+                        );
+                    if !cut_off && self.seen_from_this_side(i, this_view.map(|v| v.0))? {
                         seen = true;
                         break;
                     }
@@ -658,6 +722,7 @@ impl ObjectMemory {
                     mask_score: m.score,
                     similarity,
                     camera_points: cloud.camera,
+                    truncated: touches_border(&m.mask),
                 };
                 let camera_centre = this_view.map(|v| v.0);
                 let Some(bbox) = fit_box(&cloud.world, cfg, camera_centre.as_slice()) else {

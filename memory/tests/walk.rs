@@ -83,7 +83,7 @@ fn seg(w: &TestWorld) -> MockSegmenter<'_> {
 #[test]
 fn patience_reaches_a_low_ranked_view_and_absence_costs_the_patience() {
     // a mug on a stand seen only from the last view; five spatially distinct views of a sofa
-    // (1 m apart) rank above it, as the encoder ranks what co-occurs with a small object
+    // (1.5 m apart) rank above it, as the encoder ranks what co-occurs with a small object
     let w = TestWorld {
         boxes: vec![
             b("sofa", [-1.0, 3.0, 0.0], [1.2, 3.9, 0.8]),
@@ -92,7 +92,7 @@ fn patience_reaches_a_low_ranked_view_and_absence_costs_the_patience() {
         ],
     };
     let mut views: Vec<([f64; 3], [f64; 3])> = (0..5)
-        .map(|i| ([-2.0 + f64::from(i), 0.5, 1.4], [0.1, 3.4, 0.4]))
+        .map(|i| ([-3.0 + 1.5 * f64::from(i), 0.5, 1.4], [0.1, 3.4, 0.4]))
         .collect();
     views.push(([4.05, -0.9, 1.2], [4.05, 0.05, 0.75]));
     let cands: Vec<(u32, f32)> = (0..6).map(|i| (i, 0.9 - 0.01 * i as f32)).collect();
@@ -281,4 +281,51 @@ fn flat_parts_seen_from_the_front_get_a_minimum_depth() {
     // 1 cm; grown about the face it would be half in front of the picture (IoU 1/3)
     assert!((f.center.y + 0.005).abs() < 1e-6, "{:?}", f.center);
     assert!(f.iou(&g) > 0.9, "IoU {}", f.iou(&g));
+}
+
+#[test]
+fn an_object_cut_off_by_the_image_border_is_segmented_again_from_a_view_that_holds_it() {
+    // a 2 m wardrobe seen from 1 m by a camera 0.9 m high: the view cuts off its top and bottom;
+    // a view from 6 m on the same side shows it whole
+    let wd = b("wardrobe", [-0.5, 0.0, 0.0], [0.5, 0.6, 2.0]);
+    let w = TestWorld {
+        boxes: vec![wd.clone()],
+    };
+    let views = [
+        ([0.0, -1.0, 0.9], [0.0, 0.0, 0.9]),
+        ([0.0, -6.0, 0.9], [0.0, 0.0, 1.0]),
+    ];
+    let g = gt_box(&wd);
+    let dir = tempfile::tempdir().unwrap();
+    let paper = QueryConfig {
+        truncated_margin: 0.0,
+        ..QueryConfig::default()
+    };
+    let mem = memory_of(dir.path(), &w, &views, 0.0, paper);
+    let s = seg(&w);
+    let cands = [(0, 0.9), (1, 0.8)];
+    let (r, stats) = mem.resolve("wardrobe", &cands, &s).unwrap();
+    assert_eq!((stats.segmenter_calls, stats.skipped_seen), (1, 1));
+    let short = r.instances()[0].bbox;
+    assert!(r.instances()[0].truncated());
+    assert!(short.extents.max() < 1.5, "{:?}", short.extents);
+    let mem = ObjectMemory::new(mem.into_store(), QueryConfig::default());
+    let (r, stats) = mem.resolve("wardrobe", &cands, &s).unwrap();
+    assert_eq!((stats.segmenter_calls, stats.revisits), (2, 1), "{stats:?}");
+    let found = r.instances();
+    assert_eq!(found.len(), 1);
+    assert!(!found[0].truncated());
+    let whole = found[0].bbox;
+    assert!(
+        (whole.extents.max() - 2.0).abs() < 0.1,
+        "{:?}",
+        whole.extents
+    );
+    // the whole height about the right centre (its depth is its front face: one side seen)
+    assert!(
+        (whole.center.z - g.center.z).abs() < 0.05,
+        "{:?}",
+        whole.center
+    );
+    assert!((short.center.z - g.center.z).abs() < 0.2);
 }
