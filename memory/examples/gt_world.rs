@@ -509,6 +509,17 @@ fn main() {
                 "cutoff_rank": cutoff_rank, "per_gt": per_gt,
                 "points": inst.iter().map(|i| i.points.len()).collect::<Vec<_>>(),
                 "observations": inst.iter().map(|i| i.observations.len()).collect::<Vec<_>>(),
+                "boxes": inst.iter().map(|i| serde_json::json!({
+                    "center": [i.bbox.center.x, i.bbox.center.y, i.bbox.center.z],
+                    "extents": [i.bbox.extents.x, i.bbox.extents.y, i.bbox.extents.z],
+                    "score": i.score,
+                    "keyframes": i.keyframes().collect::<Vec<_>>(),
+                    "truncated": i.truncated(),
+                })).collect::<Vec<_>>(),
+                "gt_boxes": gtb.iter().map(|b| serde_json::json!({
+                    "center": [b.center.x, b.center.y, b.center.z],
+                    "extents": [b.extents.x, b.extents.y, b.extents.z],
+                })).collect::<Vec<_>>(),
             }),
         );
         gt.push((label.clone(), gtb));

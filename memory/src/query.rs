@@ -84,7 +84,9 @@ pub struct QueryConfig {
     /// from (camera centre to box centre); from a new side it goes to the segmenter, and its mask
     /// fuses with the instance. One view shows one side: on the sim's apartment, boxes of
     /// fridges, stoves and wardrobes seen once were a few centimetres deep instead of 0.6 to 1 m,
-    /// and their strict recall failed on that. 180 restores the paper's rule (our choice: 60).
+    /// and their strict recall failed on that. 180 restores the paper's rule. Our choice: 40;
+    /// with ground-truth poses and depth (example `gt_world`) 60 gave IoU 0.589 / 0.378 on seeds
+    /// 0 / 1 in 685 / 600 calls, 40 gave 0.602 / 0.389 in 696 / 608.
     pub revisit_angle_deg: f64,
     /// A candidate that sees a mapped instance from a side it was seen from is still segmented
     /// when every mask of the instance touched the image border (the views cut it off) and all
@@ -113,7 +115,7 @@ impl Default for QueryConfig {
             max_instance_points: 20_000,
             empty_view_radius_m: 1.0,
             empty_view_angle_deg: 30.0,
-            revisit_angle_deg: 60.0,
+            revisit_angle_deg: 40.0,
             truncated_margin: 0.05,
         }
     }
