@@ -57,11 +57,13 @@ pub struct CloudParams {
     /// A pixel that passes the depth-edge test is back-projected at the depth of a plane fitted
     /// to its window: `1/d = a + b du + c dv` (exact for a planar surface) by least squares over
     /// the window's usable pixels that pass the same test against the window median, evaluated at
-    /// the centre (`du = dv = 0`). Per-pixel depth noise (the sim's GFM: 1 % of depth, 2 cm at
-    /// 2 m) otherwise spreads the points of a flat part along the ray: with ground-truth poses and
-    /// the GFM's noise, the 1 cm washers of the sim's heart got boxes 7 to 14 cm deep. A median
-    /// instead of the plane biases one-sided windows at mask edges on slanted surfaces (default
-    /// true; needs at least 6 pixels and a well-conditioned fit, else the pixel's own depth).
+    /// the centre (`du = dv = 0`); it needs at least 6 pixels and a well-conditioned fit, else
+    /// the pixel's own depth. Per-pixel depth noise (the sim's GFM: 1 % of depth, 2 cm at 2 m)
+    /// spreads the points of a flat part along the ray: with ground-truth poses and the GFM's
+    /// noise (example `gt_world --noisy`, seed 0) the 1 cm washers got boxes 7 to 14 cm deep and
+    /// the fit brings IoU 0.298 -> 0.365. Default false: in `foundit demo` (seed 0, pose error
+    /// ATE 6.5 cm) the thinner boxes lose Clio's centroid containment, strict recall 0.468 ->
+    /// 0.357 and IoU 0.220 -> 0.213. Worth turning on once poses are good to a centimetre.
     pub plane_depth: bool,
 }
 
@@ -79,7 +81,7 @@ impl Default for CloudParams {
             min_points: 10,
             depth_edge_tolerance: 0.05,
             depth_edge_window: 2,
-            plane_depth: true,
+            plane_depth: false,
         }
     }
 }

@@ -336,14 +336,15 @@ fn plane_depth_removes_per_pixel_noise_of_a_slanted_plane() {
             e.iter().cloned().fold(0.0, f64::max),
         )
     };
-    let p = CloudParams::default();
+    let p = CloudParams {
+        plane_depth: true,
+        ..CloudParams::default()
+    };
     // exact on the clean plane, including the one-sided windows at the mask's edges
     let (_, max) = err(&run(&clean, &p));
     assert!(max < 1e-5, "{max}");
-    let raw = CloudParams {
-        plane_depth: false,
-        ..p
-    };
+    let raw = CloudParams::default();
+    assert!(!raw.plane_depth);
     let (mean_raw, _) = err(&run(&noisy, &raw));
     let (mean_fit, _) = err(&run(&noisy, &p));
     assert!(mean_fit < 0.5 * mean_raw, "{mean_fit} vs {mean_raw}");
