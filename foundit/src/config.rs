@@ -131,6 +131,12 @@ pub struct MappingConfig {
     /// its predecessor's (point-to-plane ICP on block points, `sl4_graph::icp`), the submap's
     /// first frame held fixed ([`crate::pipeline::refine_keyframe_poses`]). Projective maps only;
     /// a submap whose relative keyframe poses are not rigid is left as the GFM gave it.
+    ///
+    /// Off by default. Measured on `foundit demo` seeds 0 / 1 / 2 (off -> on): ATE 0.0783 ->
+    /// 0.0653, 0.0500 -> 0.0555, 0.1017 -> 0.0756 m; within-submap keyframe error (RMS) about
+    /// 13 -> 6 mm and 4.6 -> 3.5 mrad; object strict recall 0.381 -> 0.333, 0.436 -> 0.427,
+    /// 0.313 -> 0.339 and IoU 0.194 -> 0.198, 0.208 -> 0.218, 0.150 -> 0.176; geometric mapping
+    /// +6 to +8 ms per submap (32.1 and 34.5 ms on seeds 0 and 2, over the 30 ms target).
     pub refine_keyframes: bool,
     /// Block size (pixels) of the points the refinement aligns (each the mean of the block's
     /// pixels, sampled every [`MappingConfig::refine_pixel_step`]).
@@ -146,7 +152,8 @@ pub struct MappingConfig {
     /// straddle small parts), so the data's information is discounted.
     pub refine_point_sigma: f64,
     /// Sigma (rad) of the GFM's relative rotation between consecutive keyframes: the prior the
-    /// alignment starts from and falls back to where the depth leaves a direction unobserved.
+    /// alignment starts from and falls back to where the depth leaves a direction unobserved
+    /// (set near the simulator's GFM-oracle drift, 1 mrad per frame; a calibration of the GFM).
     pub refine_prior_rotation: f64,
     /// Sigma of the GFM's relative translation between consecutive keyframes, relative to the
     /// median depth of the pair (the submap's unit is arbitrary).
@@ -157,7 +164,7 @@ impl Default for MappingConfig {
     fn default() -> Self {
         Self {
             camera_height_m: 0.9,
-            refine_keyframes: true,
+            refine_keyframes: false,
             refine_block: 8,
             refine_pixel_step: 2,
             refine_source_step: 1,
