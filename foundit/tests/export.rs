@@ -105,6 +105,7 @@ fn instance(
                 mask_score: 0.9,
                 similarity: 0.3,
                 camera_points: Vec::new(),
+                truncated: false,
             })
             .collect(),
     }
