@@ -57,7 +57,9 @@
 //!   of words and character trigrams, for tests. A real sentence encoder plugs in behind the trait.
 //! - [`EncoderOracle`] (CLIP stand-in): image embedding `normalize(sum_c a_c e(c) + w a_s e(room) +
 //!   noise)` over the pixel areas `a_c` of the visible classes (parts count for their wholes too) and
-//!   the structure pixels `a_s` labelled with the camera's room; text embedding `e(text)`.
+//!   the structure pixels `a_s`, labelled with the rooms whose floor is in view by their share of it
+//!   ([`RoomLabel::Visible`], default; [`RoomLabel::Camera`]: the camera's room); text embedding
+//!   `e(text)`.
 //! - [`SegmenterOracle`] (SAM3 stand-in): prompt -> masks with scores of visible instances whose
 //!   class embedding has cosine >= threshold with the prompt; empty when nothing matches.
 //! - [`GfmOracle`] (VGGT stand-in): per submap, noisy scaled depth with confidence that is low at

@@ -183,7 +183,7 @@ pub struct EncoderOracleParams {
     pub room_weight: f32,
     /// Seed of the noise (combined with the frame index, so a frame always gets the same noise).
     pub seed: u64,
-    /// Which room names the structure pixels carry (default [`RoomLabel::Camera`]).
+    /// Which room names the structure pixels carry (default [`RoomLabel::Visible`]).
     pub room_label: RoomLabel,
 }
 
@@ -199,15 +199,20 @@ impl Default for EncoderOracleParams {
 }
 
 /// The room name that [`EncoderOracle`] mixes in for structure pixels.
+///
+/// The default is [`RoomLabel::Visible`]: an image encoder only sees pixels, so a view from the
+/// kitchen into the living room is a living-room view (the paper's argument for attaching views
+/// to the places they observe rather than to the room the camera is in). [`RoomLabel::Camera`]
+/// was the oracle's only behaviour before; it ties every view to the camera's room.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum RoomLabel {
     /// The room the camera stands in (a view from the kitchen into the living room reads
     /// "kitchen").
-    #[default]
     Camera,
     /// The rooms whose floor the frame shows, in proportion to their visible floor pixels (the
     /// camera's room when no floor is visible): the view from the kitchen into the living room
     /// reads mostly "living room", as an image encoder that only sees the pixels would.
+    #[default]
     Visible,
 }
 

@@ -88,7 +88,14 @@ fn segmenter_finds_visible_instances_and_answers_not_present() {
 fn encoder_image_embedding_is_nearest_to_the_room_label() {
     let (w, t) = fixture();
     let k = Intrinsics::default().scaled(0.25);
-    let enc = EncoderOracle::new(HashingEmbedder::default(), EncoderOracleParams::default());
+    // the camera's room is the truth of this check
+    let enc = EncoderOracle::new(
+        HashingEmbedder::default(),
+        EncoderOracleParams {
+            room_label: RoomLabel::Camera,
+            ..EncoderOracleParams::default()
+        },
+    );
     let names: Vec<String> = {
         let mut v: Vec<String> = w.rooms().iter().map(|r| r.name.clone()).collect();
         v.dedup();
