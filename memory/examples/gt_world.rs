@@ -554,62 +554,24 @@ fn main() {
     }
 }
 
-/// The GFM oracle's depth and confidence model at the true scale and pose (sim `GfmOracle::submap`:
-/// relative depth noise 1 %, confidence `exp(-(jump / 0.05)^2) / (1 + d / 10)` with `jump` the
-/// largest relative depth step to a 4-neighbour), and foundit's object confidence threshold (5th
-/// percentile, here per keyframe instead of per submap).
+/// The GFM oracle's depth and confidence ([`sim::oracle::noisy_depth_and_confidence`] with the
+/// default `GfmParams`) at the true scale and pose, pixels without a hit as NaN depth, and
+/// foundit's object confidence threshold (5th percentile, here per keyframe instead of per
+/// submap).
 fn gfm_like(f: &sim::Frame, seed: u64, index: u64) -> (Vec<f32>, Vec<f32>, f32) {
-    use rand::{RngExt, SeedableRng};
+    use rand::SeedableRng;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003) ^ index);
-    let (w, h) = (f.width as usize, f.height as usize);
-    let mut dep = vec![f32::NAN; w * h];
-    let mut conf = vec![0f32; w * h];
-    for v in 0..h {
-        for u in 0..w {
-            let k = v * w + u;
-            let d = f64::from(f.depth[k]);
-            if !d.is_finite() {
-                continue;
-            }
-            let z: f64 = rng.sample(rand_distr_normal());
-            dep[k] = (d * (1.0 + 0.01 * z)) as f32;
-            let mut jump = 0f64;
-            let nb = [
-                (u > 0).then(|| k - 1),
-                (u + 1 < w).then(|| k + 1),
-                (v > 0).then(|| k - w),
-                (v + 1 < h).then(|| k + w),
-            ];
-            for n in nb.into_iter().flatten() {
-                let dn = f64::from(f.depth[n]);
-                let j = if dn.is_finite() {
-                    (dn - d).abs() / d.max(1e-6)
-                } else {
-                    1.0
-                };
-                jump = jump.max(j);
-            }
-            conf[k] = ((1.0 / (1.0 + d / 10.0)) * (-(jump / 0.05).powi(2)).exp()) as f32;
+    let (mut dep, conf) =
+        sim::oracle::noisy_depth_and_confidence(f, 1.0, &sim::GfmParams::default(), &mut rng);
+    for (d, raw) in dep.iter_mut().zip(&f.depth) {
+        if !raw.is_finite() {
+            *d = f32::NAN;
         }
     }
     let mut c = conf.clone();
     let n = (c.len() as f64 * 0.05) as usize;
     let t = *c.select_nth_unstable_by(n, f32::total_cmp).1;
     (dep, conf, t)
-}
-
-/// Standard normal by Box-Muller (no rand_distr dependency in this crate).
-fn rand_distr_normal() -> impl rand::distr::Distribution<f64> {
-    struct N;
-    impl rand::distr::Distribution<f64> for N {
-        fn sample<R: rand::Rng + ?Sized>(&self, rng: &mut R) -> f64 {
-            use rand::RngExt;
-            let u1: f64 = rng.random::<f64>().max(1e-300);
-            let u2: f64 = rng.random::<f64>();
-            (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-        }
-    }
-    N
 }
 
 fn merge(a: &mut serde_json::Value, b: &serde_json::Value) {

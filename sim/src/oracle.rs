@@ -668,41 +668,7 @@ impl GfmOracle {
                 rel.rotation,
             );
             poses.push(drift * scaled);
-            let mut dep = vec![0f32; w * h];
-            let mut conf = vec![0f32; w * h];
-            for v in 0..h {
-                for u in 0..w {
-                    let k = v * w + u;
-                    let d = f.depth[k] as f64;
-                    if !d.is_finite() {
-                        dep[k] = (GFM_FAR_DEPTH * scale) as f32;
-                        conf[k] = 0.0;
-                        continue;
-                    }
-                    let z: f64 = rng.sample(StandardNormal);
-                    dep[k] = (scale * d * (1.0 + p.depth_noise * z)) as f32;
-                    // Largest relative jump to a 4-neighbour (infinite neighbour = full jump).
-                    let mut jump = 0f64;
-                    let nb = [
-                        (u > 0).then(|| k - 1),
-                        (u + 1 < w).then(|| k + 1),
-                        (v > 0).then(|| k - w),
-                        (v + 1 < h).then(|| k + w),
-                    ];
-                    for n in nb.into_iter().flatten() {
-                        let dn = f.depth[n] as f64;
-                        let j = if dn.is_finite() {
-                            (dn - d).abs() / d.max(1e-6)
-                        } else {
-                            1.0
-                        };
-                        jump = jump.max(j);
-                    }
-                    let base = 1.0 / (1.0 + d / 10.0);
-                    let c = base * (-(jump / p.edge_jump).powi(2)).exp();
-                    conf[k] = c as f32;
-                }
-            }
+            let (dep, conf) = noisy_depth_and_confidence(f, scale, p, &mut rng);
             depth.push(dep);
             confidence.push(conf);
         }
@@ -725,4 +691,53 @@ impl GfmOracle {
             world_from_submap,
         })
     }
+}
+
+/// The GFM oracle's per-frame depth and confidence (what [`GfmOracle::submap`] returns for each
+/// frame): `depth = scale d (1 + depth_noise z)`, `z ~ N(0, 1)` drawn from `rng` pixel by pixel in
+/// row-major order over the finite pixels, and confidence `exp(-(jump / edge_jump)^2) / (1 + d / 10)`
+/// with `jump` the largest relative depth step to a 4-neighbour (an infinite neighbour is a full
+/// step); pixels without a hit get depth `GFM_FAR_DEPTH * scale` and confidence 0.
+pub fn noisy_depth_and_confidence<R: rand::Rng + ?Sized>(
+    f: &Frame,
+    scale: f64,
+    p: &GfmParams,
+    rng: &mut R,
+) -> (Vec<f32>, Vec<f32>) {
+    let (w, h) = (f.width as usize, f.height as usize);
+    let mut dep = vec![0f32; w * h];
+    let mut conf = vec![0f32; w * h];
+    for v in 0..h {
+        for u in 0..w {
+            let k = v * w + u;
+            let d = f.depth[k] as f64;
+            if !d.is_finite() {
+                dep[k] = (GFM_FAR_DEPTH * scale) as f32;
+                conf[k] = 0.0;
+                continue;
+            }
+            let z: f64 = rng.sample(StandardNormal);
+            dep[k] = (scale * d * (1.0 + p.depth_noise * z)) as f32;
+            // Largest relative jump to a 4-neighbour (infinite neighbour = full jump).
+            let mut jump = 0f64;
+            let nb = [
+                (u > 0).then(|| k - 1),
+                (u + 1 < w).then(|| k + 1),
+                (v > 0).then(|| k - w),
+                (v + 1 < h).then(|| k + w),
+            ];
+            for n in nb.into_iter().flatten() {
+                let dn = f.depth[n] as f64;
+                let j = if dn.is_finite() {
+                    (dn - d).abs() / d.max(1e-6)
+                } else {
+                    1.0
+                };
+                jump = jump.max(j);
+            }
+            let base = 1.0 / (1.0 + d / 10.0);
+            conf[k] = (base * (-(jump / p.edge_jump).powi(2)).exp()) as f32;
+        }
+    }
+    (dep, conf)
 }
