@@ -772,13 +772,13 @@ fn rrd_reads_back_in_rerun_sdk() {
     if std::env::var_os("FOUNDIT_RRD_CHILD").is_some() {
         return;
     }
+    // libtest names the test by its module path below the crate root.
+    let name = match module_path!().split_once("::") {
+        Some((_, module)) => format!("{module}::rrd_reads_back_in_rerun_sdk"),
+        None => "rrd_reads_back_in_rerun_sdk".to_string(),
+    };
     let child = Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "rrd_reads_back_in_rerun_sdk",
-            "--test-threads",
-            "1",
-        ])
+        .args(["--exact", &name, "--test-threads", "1"])
         .env("RERUN", "off")
         .env("FOUNDIT_RRD_CHILD", "1")
         .output()
