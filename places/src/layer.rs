@@ -39,6 +39,62 @@ pub(crate) struct SubmapRecord {
     /// `submap_from_world` (inverse of `world_from_submap`), for the blocked test.
     #[serde(skip)]
     pub submap_from_world: Option<Matrix4<f64>>,
+    /// World-frame box holding every blocked cell ([`blocked_world_box`]); `None` when the submap
+    /// has no obstacle evidence.
+    #[serde(skip)]
+    pub blocked_box: Option<WorldBox>,
+}
+
+/// An axis-aligned world box `[lo, hi]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct WorldBox {
+    lo: Point3<f64>,
+    hi: Point3<f64>,
+}
+
+impl WorldBox {
+    fn contains(&self, p: &Point3<f64>) -> bool {
+        (0..3).all(|k| p[k] >= self.lo[k] && p[k] <= self.hi[k])
+    }
+}
+
+/// The world box of a submap's blocked cells: each level's raster rectangle, over the height band
+/// of the level (`(level -+ 1/2) level_spacing` along the normal), is a box in the submap frame; a
+/// projective map whose `w` is positive at its eight corners keeps `w` positive inside (`w` is
+/// affine), and maps it onto the convex hull of the mapped corners, so the corners' bounding box
+/// holds every mapped point. Where `w` is not positive at a corner the box is unbounded (every
+/// point is tested). `None` when no cell is blocked.
+fn blocked_world_box(b: &BlockedMap, world_from_submap: &Matrix4<f64>) -> Option<WorldBox> {
+    let mut lo = Point3::from(Vector3::repeat(f64::INFINITY));
+    let mut hi = Point3::from(Vector3::repeat(f64::NEG_INFINITY));
+    let mut any = false;
+    for l in b.levels.iter().filter(|l| l.bits.iter().any(|&w| w != 0)) {
+        any = true;
+        for (ci, cj, ch) in (0..8).map(|k| (k & 1, (k >> 1) & 1, (k >> 2) & 1)) {
+            let i = f64::from(l.i0) + if ci == 1 { f64::from(l.w) } else { 0.0 };
+            let j = f64::from(l.j0) + if cj == 1 { f64::from(l.h) } else { 0.0 };
+            let hh = (f64::from(l.level) + if ch == 1 { 0.5 } else { -0.5 }) * b.level_spacing;
+            let x = b.origin + b.u * (i * b.cell) + b.v * (j * b.cell) + b.n * hh;
+            let h = world_from_submap * x.to_homogeneous();
+            let p = h.xyz() / h.w;
+            if !(h.w > 0.0 && p.iter().all(|c| c.is_finite())) {
+                return Some(WorldBox {
+                    lo: Point3::from(Vector3::repeat(f64::NEG_INFINITY)),
+                    hi: Point3::from(Vector3::repeat(f64::INFINITY)),
+                });
+            }
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+    }
+    // Rounding of the mapped corners: pad by a relative 1e-9 (plus 1 nm).
+    let pad = 1e-9 * (lo.coords.amax().max(hi.coords.amax())) + 1e-9;
+    any.then(|| WorldBox {
+        lo: lo - Vector3::repeat(pad),
+        hi: hi + Vector3::repeat(pad),
+    })
 }
 
 /// A candidate tile as seen from outside (for metrics and visualization).
@@ -366,6 +422,7 @@ impl PlacesLayer {
             changed.push(r);
             touched.push(t.world.centre);
         }
+        let blocked_box = blocked_world_box(&tiling.blocked, &obs.world_from_submap);
         self.submaps.push(SubmapRecord {
             id,
             world_from_submap: obs.world_from_submap,
@@ -374,9 +431,21 @@ impl PlacesLayer {
             tiles,
             blocked: tiling.blocked,
             submap_from_world: obs.world_from_submap.try_inverse(),
+            blocked_box,
         });
         self.order.insert(id, order);
-        let mut summary = self.reconcile(&changed, &[], &touched);
+        // Earlier places under the new submap's obstacle evidence lose their status.
+        let mut vetoed = Vec::new();
+        if self.params.cross_submap_blocking && blocked_box.is_some() {
+            for (o, s) in self.submaps[..order].iter().enumerate() {
+                for (i, t) in s.tiles.iter().enumerate() {
+                    if t.node.is_some() && self.blocked_in(order, &t.world.centre) {
+                        vetoed.push(pack(o, i));
+                    }
+                }
+            }
+        }
+        let mut summary = self.reconcile(&changed, &vetoed, &[], &touched);
         summary.tiles = n_tiles;
         Ok(summary)
     }
@@ -412,7 +481,13 @@ impl PlacesLayer {
         }
         let mut changed = Vec::new();
         let mut touched = Vec::new();
+        // Boxes of the moved submaps' obstacle evidence, before and after: tiles of other submaps
+        // inside them may change status (see `Params::cross_submap_blocking`).
+        let mut boxes = Vec::new();
         for (o, h, frames) in staged {
+            boxes.extend(self.submaps[o].blocked_box);
+            self.submaps[o].blocked_box = blocked_world_box(&self.submaps[o].blocked, &h);
+            boxes.extend(self.submaps[o].blocked_box);
             self.submaps[o].world_from_submap = h;
             self.submaps[o].submap_from_world = h.try_inverse();
             for (i, f) in frames.into_iter().enumerate() {
@@ -430,8 +505,20 @@ impl PlacesLayer {
                 changed.push(r);
             }
         }
+        let mut under = Vec::new();
+        if self.params.cross_submap_blocking && !boxes.is_empty() {
+            let moved: BTreeSet<TileRef> = changed.iter().copied().collect();
+            for (o, s) in self.submaps.iter().enumerate() {
+                for (i, t) in s.tiles.iter().enumerate() {
+                    let r = pack(o, i);
+                    if !moved.contains(&r) && boxes.iter().any(|b| b.contains(&t.world.centre)) {
+                        under.push(r);
+                    }
+                }
+            }
+        }
         let n = changed.len();
-        let mut summary = self.reconcile(&changed, &touched, &touched);
+        let mut summary = self.reconcile(&changed, &under, &touched, &touched);
         summary.tiles = n;
         Ok(summary)
     }
@@ -468,10 +555,40 @@ impl PlacesLayer {
         self.params.edge_factor * self.params.tile_size
     }
 
-    /// Whether `t` survives pruning: at most `overlap_max` of its area is covered by the union of the
-    /// earlier kept tiles of earlier submaps on its level (area measured on an 8 x 8 grid of sample
-    /// points of the tile). A submap's own tiles were placed together and never prune each other.
+    /// Whether `t` survives pruning ([`Self::keeps_by_overlap`]) and no other submap saw an
+    /// obstacle over its centre ([`Self::blocked_elsewhere`]).
     fn keeps(&self, t: TileRef) -> bool {
+        self.keeps_by_overlap(t) && !self.blocked_elsewhere(t)
+    }
+
+    /// Whether the centre of tile `t` lies over a blocked cell of a submap other than its own
+    /// ([`Params::cross_submap_blocking`]).
+    fn blocked_elsewhere(&self, t: TileRef) -> bool {
+        if !self.params.cross_submap_blocking {
+            return false;
+        }
+        let own = unpack(t).0;
+        let c = self.tile(t).world.centre;
+        (0..self.submaps.len()).any(|o| o != own && self.blocked_in(o, &c))
+    }
+
+    /// Whether the world point `p` lies over a blocked cell of submap `o`.
+    fn blocked_in(&self, o: usize, p: &Point3<f64>) -> bool {
+        let s = &self.submaps[o];
+        if !s.blocked_box.is_some_and(|b| b.contains(p)) {
+            return false;
+        }
+        let Some(inv) = s.submap_from_world else {
+            return false;
+        };
+        let h = inv * p.to_homogeneous();
+        h.w > 0.0 && s.blocked.blocked(&Point3::from(h.xyz() / h.w))
+    }
+
+    /// Whether at most `overlap_max` of the area of `t` is covered by the union of the earlier kept
+    /// tiles of earlier submaps on its level (area measured on an 8 x 8 grid of sample points of the
+    /// tile). A submap's own tiles were placed together and never prune each other.
+    fn keeps_by_overlap(&self, t: TileRef) -> bool {
         let me = self.tile(t).world;
         let n = self.params.tile_size;
         let max = self.params.overlap_max;
@@ -598,16 +715,17 @@ impl PlacesLayer {
         found
     }
 
-    /// Re-evaluates pruning status (`changed` plus tiles near `status_touched`, cascading in priority
-    /// order) and re-forms edges of changed tiles and of kept tiles near `edge_touched`.
+    /// Re-evaluates pruning status (`changed`, `recheck` and tiles near `status_touched`, cascading
+    /// in priority order) and re-forms edges of changed tiles and of kept tiles near `edge_touched`.
     fn reconcile(
         &mut self,
         changed: &[TileRef],
+        recheck: &[TileRef],
         status_touched: &[Point3<f64>],
         edge_touched: &[Point3<f64>],
     ) -> UpdateSummary {
         let ro = self.overlap_radius();
-        let mut dirty: BTreeSet<TileRef> = changed.iter().copied().collect();
+        let mut dirty: BTreeSet<TileRef> = changed.iter().chain(recheck).copied().collect();
         self.hash.query_many(status_touched, ro, |r| {
             dirty.insert(r);
         });
@@ -701,6 +819,7 @@ impl PlacesLayer {
         for s in &mut self.submaps {
             s.submap_from_world = s.world_from_submap.try_inverse();
             s.blocked.build_index();
+            s.blocked_box = blocked_world_box(&s.blocked, &s.world_from_submap);
         }
         let cell = self.params.edge_factor * self.params.tile_size;
         let mut hash = SpatialHash::new(cell);

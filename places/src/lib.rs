@@ -21,7 +21,9 @@
 //!    keeps its own height (the mean of its points), so ramps, stairs and storeys keep their geometry.
 //! 3. **Merge**: tiles are mapped to the world; a tile is pruned when more than
 //!    [`Params::overlap_max`] of its area is covered by the union of the kept tiles of earlier
-//!    submaps on the same level (priority = submap integration order, then tile order).
+//!    submaps on the same level (priority = submap integration order, then tile order), and dropped
+//!    when its centre lies over a cell where another submap saw an obstacle in the overhang band
+//!    ([`Params::cross_submap_blocking`]: one view may see the floor under a table, another its top).
 //! 4. **Edges** join kept tiles with `|c_a - c_b| < 1.5 n` whose heights along the mean normal differ by
 //!    less than [`Params::step_height`] and whose connecting segment is supported by candidate tiles (no
 //!    edge through a wall between two submaps' grids) and that crosses no cell where either tile's

@@ -94,6 +94,15 @@ pub struct Params {
     /// Ground points farther than this from the ground centroid (in the plane) are ignored: they are
     /// far-field or mis-segmented points and would blow up the per-submap grid. 100 m.
     pub max_extent: f64,
+    /// Tiles are also dropped when their centre lies over a cell where *another* submap saw an
+    /// obstacle in the overhang band (the `d_max` test of step 2 applied with every submap's
+    /// evidence, not only the tile's own). true: one view can see the floor under a table without
+    /// its top (which it sees from too close, or at too grazing an angle), another view sees the top;
+    /// on the demo's apartment (seed 0) two of six room-to-room paths ran under the dining table
+    /// through such a tile, 0.29 m inside the table's footprint. The test is on the centre only, so
+    /// the few-centimetre misregistration between submaps does not eat tiles along obstacle edges
+    /// (a kept tile's centre is at least half a tile from its own submap's obstacle evidence).
+    pub cross_submap_blocking: bool,
     /// Plane-fit settings (lengths in world metres; converted to the submap's units by the local scale of
     /// `world_from_submap`).
     pub plane: PlaneFitParams,
@@ -118,6 +127,7 @@ impl Default for Params {
             align_to_structure: true,
             support_tolerance: 0.001,
             max_extent: 100.0,
+            cross_submap_blocking: true,
             plane: PlaneFitParams::default(),
         }
     }

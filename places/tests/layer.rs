@@ -458,3 +458,60 @@ fn gh_bench_opposite_normals_split_graph() {
         1
     );
 }
+
+/// Place centres inside the table footprint `[2, 3] x [1, 2]`, shrunk by `margin`.
+fn under_table(layer: &PlacesLayer, margin: f64) -> Vec<Point3<f64>> {
+    layer
+        .places()
+        .map(|p| p.centre)
+        .filter(|c| (c.x - 2.5).abs() < 0.5 - margin && (c.y - 1.5).abs() < 0.5 - margin)
+        .collect()
+}
+
+#[test]
+fn floor_under_a_table_seen_from_another_submap_is_dropped() {
+    // Submap 0 sees the whole floor and not the table top above [2, 3] x [1, 2] (too close, or at
+    // too grazing an angle); submap 1 sees the top and the floor around it (not under it).
+    let mut floor = Scene::default();
+    floor.floor((0.0, 6.0), (0.0, 4.0), 0.0, 0.05);
+    let mut table = floor.clone();
+    table
+        .ground
+        .retain(|(p, _)| !((2.0..3.0).contains(&p.x) && (1.0..2.0).contains(&p.y)));
+    table.slab((2.0, 3.0), (1.0, 2.0), 0.75, 0.05);
+    let h0 = se3(0.0, 0.0, Vector3::zeros());
+    let h1 = se3(0.4, 0.02, Vector3::new(0.3, -0.2, 0.0));
+    let a = cut(&floor, 0, (-100.0, 100.0), (-100.0, 100.0), h0);
+    let b = cut(&table, 1, (1.0, 4.0), (0.0, 3.0), h1);
+    // Negative control: submap 0 alone, or without the cross-submap test, keeps tiles under the top.
+    let off = Params {
+        cross_submap_blocking: false,
+        ..Params::default()
+    };
+    assert!(!under_table(&build(&Params::default(), std::slice::from_ref(&a)), 0.05).is_empty());
+    assert!(!under_table(&build(&off, &[a.clone(), b.clone()]), 0.05).is_empty());
+    // With it, in either integration order, no place centre lies over the top's footprint (cells
+    // are 3.1 cm; 5 cm keeps the test off the footprint's edge), and the rest of the floor is kept.
+    for order in [[a.clone(), b.clone()], [b.clone(), a.clone()]] {
+        let layer = build(&Params::default(), &order);
+        let under = under_table(&layer, 0.05);
+        assert!(under.is_empty(), "places under the table: {under:?}");
+        assert!(
+            layer
+                .places()
+                .any(|p| (p.centre.x - 0.75).abs() < 0.5 && (p.centre.y - 3.0).abs() < 0.5),
+            "floor away from the table lost"
+        );
+    }
+    // Moving submap 1 (and its table evidence) away brings the tiles back, moving it back drops
+    // them again; both equal a build from scratch.
+    let mut layer = build(&Params::default(), &[a.clone(), b.clone()]);
+    let away = se3(0.0, 0.0, Vector3::new(0.0, 20.0, 0.0)) * h1;
+    layer.update_transforms([(SubmapId(1), away)]).unwrap();
+    let fresh = build(&Params::default(), &[a.clone(), b.with_transform(away)]);
+    assert_same_graph(&layer, &fresh, 1e-9);
+    assert!(!under_table(&layer, 0.05).is_empty());
+    layer.update_transforms([(SubmapId(1), h1)]).unwrap();
+    assert_same_graph(&layer, &build(&Params::default(), &[a, b]), 1e-9);
+    assert!(under_table(&layer, 0.05).is_empty());
+}
