@@ -60,6 +60,9 @@ pub struct QueryReport {
     pub found: usize,
     /// Ground-truth instances of the class.
     pub truth: usize,
+    /// Clio's metrics of this task alone (its share of the overall figures: `strict_recall x truth`
+    /// strict matches, `avg_iou x truth` summed IoU).
+    pub clio: ClioMetrics,
     /// The memory's counters (candidates, segmenter calls, detections, ...).
     pub stats: memory::QueryStats,
 }
@@ -84,6 +87,42 @@ pub struct RoomReport {
     pub gt_rooms: usize,
     /// Per region query: the ground-truth rooms (names) that the returned regions mostly cover.
     pub region_queries: BTreeMap<String, Vec<String>>,
+    /// Per ground-truth room (in the world's order): its best share against the predicted rooms
+    /// (the terms of `recall`) and the category of the predicted room that gives it.
+    pub per_room: Vec<RoomRecall>,
+}
+
+/// One ground-truth room's term of the room recall.
+#[derive(Debug, Clone, Serialize)]
+pub struct RoomRecall {
+    /// The room's name.
+    pub room: String,
+    /// The world's room id.
+    pub id: u16,
+    /// Best share against the predicted rooms.
+    pub share: f64,
+    /// Category of the predicted room with that share.
+    pub predicted: String,
+}
+
+/// One planned path between two room centres.
+#[derive(Debug, Clone, Serialize)]
+pub struct RouteReport {
+    /// Start and goal rooms.
+    pub from: String,
+    /// See `from`.
+    pub to: String,
+    /// Whether the places graph connects them.
+    pub found: bool,
+    /// Waypoints (place centres) of the path.
+    pub points: usize,
+    /// Waypoints that, aligned to the ground truth, are not on traversable floor.
+    pub off_floor_points: usize,
+    /// Those waypoints, `[x, y]` in the ground-truth frame.
+    pub off_floor: Vec<[f64; 2]>,
+    /// Largest distance of such a waypoint to traversable floor (metres, searched to 1 m in 1 cm
+    /// steps; 1 m when none is nearer).
+    pub max_off_floor_m: f64,
 }
 
 /// Path metrics.
@@ -95,6 +134,8 @@ pub struct PathReport {
     pub valid_fraction: f64,
     /// Mean ratio of planned length to the ground-truth shortest floor path.
     pub mean_length_ratio: f64,
+    /// Per planned path, in order.
+    pub routes: Vec<RouteReport>,
 }
 
 /// Task grounding (SG3D protocol) by the offline baseline agent on tasks generated from the world.
@@ -302,23 +343,25 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         ));
         let outcome = mapper.query_objects(q, &text, &segmenter)?;
         let inst = outcome.result.instances();
+        let pred: Vec<ScoredBox> = inst
+            .iter()
+            .map(|o| ScoredBox {
+                bbox: align_box(&align, &o.bbox),
+                score: f64::from(o.score),
+            })
+            .collect();
+        let task_gt = gt.last().map(|t| vec![t.clone()]).unwrap_or_default();
+        let task_clio = clio_metrics(&task_gt, &vec![(q.clone(), pred.clone())])?;
         queries.insert(
             q.clone(),
             QueryReport {
                 found: inst.len(),
                 truth: boxes.len(),
+                clio: task_clio,
                 stats: outcome.stats,
             },
         );
-        preds.push((
-            q.clone(),
-            inst.iter()
-                .map(|o| ScoredBox {
-                    bbox: align_box(&align, &o.bbox),
-                    score: f64::from(o.score),
-                })
-                .collect(),
-        ));
+        preds.push((q.clone(), pred));
     }
     let clio = clio_metrics(&gt, &preds)?;
     let mut absent_queries = BTreeMap::new();
@@ -409,6 +452,37 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         .collect();
     let pred_rooms = regions::metrics::fill_floor(&centres, &floor, 1.5)?;
     let scores = regions::region_precision_recall(&pred_rooms, &gt_rooms)?;
+    let flat = |rooms: &[Vec<[f64; 3]>]| {
+        rooms
+            .iter()
+            .map(|r| regions::metrics::FlatRoom::from_points(r))
+            .collect::<std::result::Result<Vec<_>, _>>()
+    };
+    let (pred_flat, gt_flat) = (flat(&pred_rooms)?, flat(&gt_rooms)?);
+    let per_room: Vec<RoomRecall> = gt_rooms_pts
+        .iter()
+        .zip(&gt_flat)
+        .map(|(r, g)| {
+            let (k, share) = pred_flat
+                .iter()
+                .map(|p| regions::metrics::share(g, p))
+                .enumerate()
+                .fold(
+                    (usize::MAX, 0.0),
+                    |b, (k, v)| if v > b.1 { (k, v) } else { b },
+                );
+            RoomRecall {
+                room: r.label.clone(),
+                id: r.id,
+                share,
+                predicted: partition
+                    .rooms
+                    .get(k)
+                    .and_then(|p| vocab.get(p.category))
+                    .map_or_else(String::new, |v| v.to_string()),
+            }
+        })
+        .collect();
     // Open-vocabulary region queries: which ground-truth rooms do the regions cover?
     let mut region_queries = BTreeMap::new();
     for v in &vocab {
@@ -445,13 +519,14 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         predicted_rooms: pred_rooms.len(),
         gt_rooms: gt_rooms.len(),
         region_queries,
+        per_room,
     };
 
     // Paths between consecutive room centres.
     let inv = |p: Point3<f64>| -> Point3<f64> {
         Point3::from(align.rotation.transpose() * ((p.coords - align.translation) / align.scale))
     };
-    let room_centres: Vec<Point3<f64>> = world
+    let room_centres: Vec<(String, Point3<f64>)> = world
         .rooms()
         .iter()
         .filter_map(|r| {
@@ -468,26 +543,45 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
                     let db = (b[0] - c.x).powi(2) + (b[1] - c.y).powi(2);
                     da.total_cmp(&db)
                 })
-                .map(|p| Point3::new(p[0], p[1], p[2]))
+                .map(|p| (r.name.clone(), Point3::new(p[0], p[1], p[2])))
         })
         .collect();
     let (mut planned, mut valid, mut ratios) = (0usize, 0usize, Vec::new());
+    let mut routes = Vec::new();
     for w in room_centres.windows(2) {
+        let ((from, a), (to, b)) = (&w[0], &w[1]);
         planned += 1;
-        if let Route::Found(path) = mapper.plan(&inv(w[0]), &inv(w[1])) {
+        let mut route = RouteReport {
+            from: from.clone(),
+            to: to.clone(),
+            found: false,
+            points: 0,
+            off_floor_points: 0,
+            off_floor: Vec::new(),
+            max_off_floor_m: 0.0,
+        };
+        if let Route::Found(path) = mapper.plan(&inv(*a), &inv(*b)) {
             let pts: Vec<Point3<f64>> = path.points.iter().map(|p| align.apply(p)).collect();
-            if pts.iter().all(|p| world.is_traversable(p.x, p.y)) {
+            route.found = true;
+            route.points = pts.len();
+            for p in pts.iter().filter(|p| !world.is_traversable(p.x, p.y)) {
+                route.off_floor_points += 1;
+                route.off_floor.push([p.x, p.y]);
+                route.max_off_floor_m = route.max_off_floor_m.max(distance_to_floor(&world, p));
+            }
+            if route.off_floor_points == 0 {
                 valid += 1;
             }
             if let Some(truth) = world.shortest_floor_path(
-                nalgebra::Point2::new(w[0].x, w[0].y),
-                nalgebra::Point2::new(w[1].x, w[1].y),
+                nalgebra::Point2::new(a.x, a.y),
+                nalgebra::Point2::new(b.x, b.y),
                 0.05,
             ) && truth > 0.0
             {
                 ratios.push(path.length * align.scale / truth);
             }
         }
+        routes.push(route);
     }
     let paths = PathReport {
         planned,
@@ -501,6 +595,7 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         } else {
             ratios.iter().sum::<f64>() / ratios.len() as f64
         },
+        routes,
     };
     log(&format!(
         "paths: {valid}/{planned} valid, mean length ratio {:.3}",
@@ -643,4 +738,21 @@ pub fn trajectory_alignment(mapper: &Mapper) -> Result<(Similarity, TrajectoryRe
         keyframes: est.len(),
     };
     Ok((align, report))
+}
+
+/// Distance (metres) from `p` to the nearest traversable floor of `world` in the horizontal plane,
+/// searched on rings of 1 cm steps (16 directions per ring, more on larger rings) up to 1 m; 1 m when
+/// nothing nearer is traversable.
+fn distance_to_floor(world: &sim::World, p: &Point3<f64>) -> f64 {
+    for step in 1..=100 {
+        let r = f64::from(step) * 0.01;
+        let n = (16.0_f64).max((2.0 * std::f64::consts::PI * r / 0.01).ceil()) as usize;
+        for k in 0..n {
+            let a = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
+            if world.is_traversable(p.x + r * a.cos(), p.y + r * a.sin()) {
+                return r;
+            }
+        }
+    }
+    1.0
 }
