@@ -103,6 +103,33 @@ pub fn transform_point(m: &Matrix4<f64>, p: &Point3<f64>) -> Option<Point3<f64>>
     (q.x.is_finite() && q.y.is_finite() && q.z.is_finite() && h.w.abs() > 1e-12).then_some(q)
 }
 
+/// First and last set entries of a mask row. Rows are scanned 16 pixels at a time with a
+/// non-short-circuiting OR (which compiles to vector code); most rows of a mask are empty.
+fn set_span(row: &[bool]) -> Option<(usize, usize)> {
+    const L: usize = 16;
+    let any = |c: &[bool]| c.iter().fold(false, |a, &x| a | x);
+    let mut first = None;
+    for (k, c) in row.chunks(L).enumerate() {
+        if any(c) {
+            first = c.iter().position(|&x| x).map(|i| k * L + i);
+            break;
+        }
+    }
+    let first = first?;
+    let mut last = first;
+    for (k, c) in row.rchunks(L).enumerate() {
+        if any(c) {
+            let end = row.len() - k * L;
+            last = c
+                .iter()
+                .rposition(|&x| x)
+                .map_or(first, |i| end - c.len() + i);
+            break;
+        }
+    }
+    Some((first, last))
+}
+
 /// Back-projects the pixels of `mask` (eroded) with valid depth and confidence `>= threshold`,
 /// maps them to the world by `world_from_camera` (projectively), drops non-finite points and
 /// outliers (statistical, over each sample's image neighbours, then small clusters). Pixel `(u, v)` at depth `d` becomes `X = ((u + o - cx) d / fx, (v + o - cy) d / fy, d)`
@@ -148,8 +175,7 @@ pub fn backproject_mask(
     let (wu, hu) = (w as usize, h as usize);
     let (mut u0, mut u1, mut v0, mut v1) = (wu, 0usize, hu, 0usize);
     for v in 0..hu {
-        let row = &mask.data[v * wu..(v + 1) * wu];
-        if let (Some(a), Some(b)) = (row.iter().position(|&x| x), row.iter().rposition(|&x| x)) {
+        if let Some((a, b)) = set_span(&mask.data[v * wu..(v + 1) * wu]) {
             u0 = u0.min(a);
             u1 = u1.max(b + 1);
             v0 = v0.min(v);
@@ -254,11 +280,14 @@ pub fn backproject_mask(
                         .skip(cu.saturating_sub(win))
                     {
                         if dd.is_finite() {
-                            window.push((
-                                x as f64 - cu as f64,
-                                wv as f64 - cv as f64,
-                                f64::from(dd),
-                            ));
+                            // pixel offsets only for the plane fit
+                            if params.plane_depth {
+                                window.push((
+                                    x as f64 - cu as f64,
+                                    wv as f64 - cv as f64,
+                                    f64::from(dd),
+                                ));
+                            }
                             wd.push(dd);
                         }
                     }
@@ -636,4 +665,30 @@ pub fn small_clusters(points: &[Point3<f64>], cell: f64, min_fraction: f64) -> V
         }
     }
     keep
+}
+
+#[cfg(test)]
+mod tests {
+    use super::set_span;
+
+    /// The chunked scan equals `position` / `rposition` on every row length from 0 to 70 (chunk
+    /// remainders on both ends), with set pixels at every position, in pairs, and none.
+    #[test]
+    fn set_span_equals_the_plain_scan() {
+        for len in 0..=70usize {
+            let mut rows: Vec<Vec<bool>> = vec![vec![false; len], vec![true; len]];
+            for a in 0..len {
+                for b in a..len {
+                    let mut r = vec![false; len];
+                    r[a] = true;
+                    r[b] = true;
+                    rows.push(r);
+                }
+            }
+            for r in rows {
+                let plain = r.iter().position(|&x| x).zip(r.iter().rposition(|&x| x));
+                assert_eq!(set_span(&r), plain, "row {r:?}");
+            }
+        }
+    }
 }
