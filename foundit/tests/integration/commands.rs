@@ -5,40 +5,17 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is a failed test
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use foundit::commands::{self, InputFormat, LabelChoice, LabelSource, MapOptions, ModelsFile};
 use serde_json::Value;
 
+use crate::common::{bin, python, run_err, run_json};
+
 /// Frames of the trajectory used here (stride 2: 60 frames, 4-5 submaps).
 const FRAMES: usize = 120;
-
-/// The venv's Python (`FOUNDIT_PYTHON` overrides); run ./setup.sh to create it.
-fn python() -> PathBuf {
-    if let Ok(p) = std::env::var("FOUNDIT_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
-    assert!(p.exists(), "{} missing: run ./setup.sh", p.display());
-    p
-}
-
-fn bin() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_foundit"))
-}
-
-fn run_json(args: &[&str]) -> Value {
-    let out = Command::new(bin()).args(args).output().unwrap();
-    assert!(
-        out.status.success(),
-        "foundit {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8(out.stdout).unwrap();
-    serde_json::from_str(text.lines().last().unwrap()).unwrap()
-}
 
 fn map_args(out: &Path, extra: &[&str]) -> Vec<String> {
     let mut v: Vec<String> = [
@@ -161,7 +138,7 @@ fn map_resumes_after_interruptions_and_commands_answer_from_the_folder() {
     assert_same_map(&full, &killed);
 
     // a different input for an existing map is refused
-    let other = run_json_err(&[
+    let other = run_err(&[
         "map",
         "--format",
         "sim",
@@ -218,7 +195,7 @@ fn map_resumes_after_interruptions_and_commands_answer_from_the_folder() {
     if p["status"] == "found" {
         assert!(p["length_m"].as_f64().unwrap() >= 0.0);
     }
-    let bad = run_json_err(&["path", m, "--from", "0,0", "--to", "sofa"]);
+    let bad = run_err(&["path", m, "--from", "0,0", "--to", "sofa"]);
     assert!(bad.contains("X,Y,Z"), "{bad}");
 
     // exports of the saved map, with a region query and a planned path
@@ -252,7 +229,7 @@ fn map_resumes_after_interruptions_and_commands_answer_from_the_folder() {
             assert!(g.objects.iter().all(|o| o.query != "piano"));
         }
     }
-    let bad = run_json_err(&["export", m, "--format", "obj"]);
+    let bad = run_err(&["export", m, "--format", "obj"]);
     assert!(bad.contains("unknown export format"), "{bad}");
 
     // SG3D on the map with the offline baseline agent: transcripts saved
@@ -261,12 +238,6 @@ fn map_resumes_after_interruptions_and_commands_answer_from_the_folder() {
     let (s, t) = (sg["s_acc"].as_f64().unwrap(), sg["t_acc"].as_f64().unwrap());
     assert!((0.0..=1.0).contains(&s) && (0.0..=1.0).contains(&t) && t <= s + 1e-12);
     assert!(full.join("sg3d").join("task-0.json").exists());
-}
-
-fn run_json_err(args: &[&str]) -> String {
-    let out = Command::new(bin()).args(args).output().unwrap();
-    assert!(!out.status.success(), "foundit {args:?} should fail");
-    String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 #[test]
@@ -366,7 +337,7 @@ fn eval_commands_score_known_answers() {
     );
     // malformed input is a clear error
     std::fs::write(&rp, "{\"rooms\": 3}").unwrap();
-    let e = run_json_err(&[
+    let e = run_err(&[
         "eval",
         "rooms",
         "--gt",
@@ -516,7 +487,7 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
     }
     let during = run_json(&["query", live_map.to_str().unwrap(), "sofa"]);
     assert!(during["status"].is_string(), "{during}");
-    let second = run_json_err(
+    let second = run_err(
         &map_args(&live_map, &[])
             .iter()
             .map(String::as_str)

@@ -10,7 +10,7 @@
 //! sparse coloured map and one planned path.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use foundit::export::{
@@ -24,19 +24,7 @@ use places::{GroundPoint, KeyframeId, PlacesLayer, Route, SubmapId, SubmapObserv
 use regions::Region;
 use serde_json::Value;
 
-fn python() -> PathBuf {
-    let p = std::env::var_os("FOUNDIT_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join(".venv/bin/python")
-        });
-    assert!(
-        p.exists(),
-        "Python peer interpreter {} not found: run ./setup.sh (or set FOUNDIT_PYTHON)",
-        p.display()
-    );
-    p
-}
+use crate::common::python;
 
 /// Runs a peer script on `file` and parses its one-line JSON output.
 fn peer(script: &str, file: &Path) -> Value {

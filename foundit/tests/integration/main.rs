@@ -4,6 +4,7 @@
 //! Select a module with a filter: `cargo test -p foundit --test integration export::`.
 
 mod commands;
+mod common;
 mod datasets;
 mod export;
 mod loops;

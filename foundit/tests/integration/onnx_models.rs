@@ -17,21 +17,10 @@ use candle_core::{Device, Tensor};
 use ground_head::{GroundHead, HeadConfig, UpsampleMode};
 use serde_json::Value;
 
+use crate::common::{python, root, run_err, run_json};
+
 /// Frames of the simulated trajectory written as images (stride 2: about 4 submaps).
 const FRAMES: usize = 120;
-
-fn root() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
-}
-
-fn python() -> PathBuf {
-    if let Ok(p) = std::env::var("FOUNDIT_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let p = root().join(".venv/bin/python");
-    assert!(p.exists(), "{} missing: run ./setup.sh", p.display());
-    p
-}
 
 fn ort_library() -> PathBuf {
     let p = std::env::var_os("ORT_DYLIB_PATH")
@@ -60,31 +49,6 @@ fn vocabulary() -> PathBuf {
     let p = PathBuf::from(String::from_utf8(out.stdout).unwrap().trim());
     assert!(p.is_file(), "{} missing: run ./setup.sh", p.display());
     p
-}
-
-fn bin() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_foundit"))
-}
-
-fn run(args: &[&str]) -> std::process::Output {
-    Command::new(bin()).args(args).output().unwrap()
-}
-
-fn run_json(args: &[&str]) -> Value {
-    let out = run(args);
-    assert!(
-        out.status.success(),
-        "foundit {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8(out.stdout).unwrap();
-    serde_json::from_str(text.lines().last().unwrap()).unwrap()
-}
-
-fn run_err(args: &[&str]) -> String {
-    let out = run(args);
-    assert!(!out.status.success(), "foundit {args:?} should fail");
-    String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 struct Truth {
