@@ -85,6 +85,9 @@ pub struct RoomReport {
     pub predicted_rooms: usize,
     /// Ground-truth rooms.
     pub gt_rooms: usize,
+    /// Rooms of the partition joined because one set of keyframes saw them (step 8,
+    /// `regions::join_covisible_rooms`).
+    pub covisible_joins: usize,
     /// Per region query: the ground-truth rooms (names) that the returned regions mostly cover.
     pub region_queries: BTreeMap<String, Vec<String>>,
     /// Per ground-truth room (in the world's order): its best share against the predicted rooms
@@ -397,7 +400,7 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         }
     }
     let categories: Vec<Vec<f32>> = vocab.iter().map(|v| labels.embed(v)).collect();
-    let partition = regions::closed_set_partition(
+    let mut partition = regions::closed_set_partition(
         mapper.places().graph(),
         &stats_places,
         &categories,
@@ -405,6 +408,20 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
     )?;
     let tile = config.places.tile_size;
     let g = mapper.places().graph();
+    // Step 8: same-category rooms seen from the same keyframes are one room (floor that the
+    // graph cannot reach past furniture).
+    let views: Vec<Vec<u64>> = (0..petgraph::visit::NodeIndexable::node_bound(g))
+        .map(|i| {
+            g.node_weight(petgraph::stable_graph::NodeIndex::new(i))
+                .map(|p| p.keyframes.iter().map(|k| k.keyframe.0).collect())
+                .unwrap_or_default()
+        })
+        .collect();
+    let covisible_joins = regions::join_covisible_rooms(
+        &mut partition,
+        &views,
+        regions::closed_set::DEFAULT_COVISIBLE_SHARE,
+    )?;
     let place_cloud = |nodes: &[usize]| -> Vec<[f64; 3]> {
         // Each place stands for its tile: fill it on the 0.05 m evaluation grid.
         let mut pts = Vec::new();
@@ -518,6 +535,7 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         tiles_recall: tile_scores.recall,
         predicted_rooms: pred_rooms.len(),
         gt_rooms: gt_rooms.len(),
+        covisible_joins,
         region_queries,
         per_room,
     };

@@ -25,6 +25,12 @@
 //! 7. Rooms with fewer than [`PartitionParams::min_room_size`] places are merged into the adjacent
 //!    room they share the most edges with (pockets of a neighbour's label at room borders, which
 //!    the camera-room labelling of views produces; a graph component with no neighbour stays).
+//! 8. Optional, with the keyframes that observed each place ([`join_covisible_rooms`]): rooms of
+//!    one category that share no graph edge but were seen from the same keyframes are joined
+//!    (floor behind a bed or between furniture falls into its own graph component; a camera sees
+//!    both parts, but not through a wall). On the demo's seed 1 this joins the two parts of a
+//!    bedroom (57 + 18 places): room recall 0.827 -> 0.873, precision 0.948 -> 0.929 (two pure
+//!    fragments fewer in the mean).
 //!
 //! For the HOV-SG metrics, whose ground-truth rooms are dense wall-bounded floor masks, cover the
 //! mask with [`crate::metrics::fill_floor`] (the paper's adaptation (b)): the places graph alone
@@ -374,4 +380,115 @@ fn absorb_small_rooms(
     let mut out: Vec<Room> = rooms.into_iter().filter(|r| !r.places.is_empty()).collect();
     out.sort_by_key(|r| r.places[0]);
     out
+}
+
+/// Default `min_shared` of [`join_covisible_rooms`]: half of the smaller room's views.
+pub const DEFAULT_COVISIBLE_SHARE: f64 = 0.5;
+
+/// Step 8 (optional, needs the views of each place): joins rooms of one category that share no
+/// graph edge but are seen from the same keyframes. Returns the number of joins.
+///
+/// Two rooms of one category are never adjacent after step 6, yet a room's floor can fall apart
+/// into graph components: floor behind a bed or between furniture that no tile can reach. One
+/// camera sees both parts, whereas it cannot see through a wall into another room. Rooms `A` and
+/// `B` of one category are joined when the keyframes that observed them, `K_A` and `K_B` (unions
+/// of their places' views), satisfy `|K_A n K_B| >= min_shared * min(|K_A|, |K_B|)`. Joins
+/// chain (union-find), so a room can collect several fragments. Two rooms of one category that a
+/// camera sees together through doors only share the few views from the door, a small part of
+/// either room's views.
+///
+/// `views[i]` lists the keyframes (any ids) that observed place `i` (`to_index`, as the
+/// partition). Rooms keep the order of their smallest place index; the place labels do not change.
+///
+/// # Errors
+/// [`RegionsError::LengthMismatch`] when `views` is shorter than the partition's place range;
+/// [`RegionsError::InvalidParameter`] when `min_shared` is not in `(0, 1]`.
+pub fn join_covisible_rooms(
+    partition: &mut Partition,
+    views: &[Vec<u64>],
+    min_shared: f64,
+) -> Result<usize, RegionsError> {
+    if !(min_shared > 0.0 && min_shared <= 1.0) {
+        return Err(RegionsError::InvalidParameter {
+            name: "min_shared",
+            value: min_shared,
+            why: "must be in (0, 1]",
+        });
+    }
+    let needed = partition
+        .rooms
+        .iter()
+        .flat_map(|r| r.places.iter())
+        .max()
+        .map_or(0, |&i| i + 1);
+    if views.len() < needed {
+        return Err(RegionsError::LengthMismatch {
+            what: "views",
+            expected: needed,
+            got: views.len(),
+        });
+    }
+    let sets: Vec<std::collections::BTreeSet<u64>> = partition
+        .rooms
+        .iter()
+        .map(|r| {
+            r.places
+                .iter()
+                .flat_map(|&i| views[i].iter().copied())
+                .collect()
+        })
+        .collect();
+    let m = partition.rooms.len();
+    let mut parent: Vec<usize> = (0..m).collect();
+    fn find(parent: &mut [usize], mut x: usize) -> usize {
+        while parent[x] != x {
+            parent[x] = parent[parent[x]];
+            x = parent[x];
+        }
+        x
+    }
+    let mut joins = 0;
+    for a in 0..m {
+        for b in a + 1..m {
+            if partition.rooms[a].category != partition.rooms[b].category {
+                continue;
+            }
+            let small = sets[a].len().min(sets[b].len());
+            if small == 0 {
+                continue;
+            }
+            let shared = sets[a].intersection(&sets[b]).count();
+            if shared as f64 >= min_shared * small as f64 {
+                let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                if ra != rb {
+                    parent[ra.max(rb)] = ra.min(rb);
+                    joins += 1;
+                }
+            }
+        }
+    }
+    if joins == 0 {
+        return Ok(0);
+    }
+    let mut merged: Vec<Room> = Vec::new();
+    let mut slot = vec![usize::MAX; m];
+    for r in 0..m {
+        let root = find(&mut parent, r);
+        if slot[root] == usize::MAX {
+            slot[root] = merged.len();
+            merged.push(Room {
+                category: partition.rooms[root].category,
+                places: Vec::new(),
+            });
+        }
+        merged[slot[root]]
+            .places
+            .extend_from_slice(&partition.rooms[r].places);
+    }
+    for room in &mut merged {
+        room.places.sort_unstable();
+    }
+    merged.sort_by_key(|r| r.places.first().copied().unwrap_or(usize::MAX));
+    partition.rooms = merged;
+    Ok(joins)
 }

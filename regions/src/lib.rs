@@ -11,7 +11,9 @@ pub mod metrics;
 pub mod propagate;
 pub mod query;
 
-pub use closed_set::{Partition, PartitionParams, Room, closed_set_partition};
+pub use closed_set::{
+    Partition, PartitionParams, Room, closed_set_partition, join_covisible_rooms,
+};
 pub use error::RegionsError;
 pub use gmm::{GmmParams, Mixture, Split, SplitKind, gmm_split, gmm_split_with};
 pub use louvain::{louvain, modularity};

@@ -62,3 +62,76 @@ fn partition_recovers_rooms_with_high_precision_and_recall() {
     assert!(acc > 0.95, "accuracy {acc}");
     assert!(s.precision > 0.85 && s.recall > 0.85, "{s:?}");
 }
+
+/// Step 8: rooms of one category are joined when their views overlap enough (in chains), never
+/// across categories, and the place labels are left alone.
+#[test]
+fn covisible_rooms_of_one_category_are_joined() {
+    use regions::{Partition, RegionsError, Room, join_covisible_rooms};
+    let room = |category: usize, places: &[usize]| Room {
+        category,
+        places: places.to_vec(),
+    };
+    let make = || Partition {
+        labels: vec![0, 0, 0, 0, 0, 1, 1, 0, 0, 0],
+        communities: vec![0; 10],
+        community_category: vec![0],
+        initial_labels: vec![0; 10],
+        normalized: Vec::new(),
+        rooms: vec![
+            room(0, &[0, 1, 2]), // A: views 1, 2, 3
+            room(0, &[3, 4]),    // B: views 2, 3 (both in A's)
+            room(1, &[5, 6]),    // C: the same views as A, another category
+            room(0, &[7, 8]),    // D: views 3, 9 (one of two shared with B)
+            room(0, &[9]),       // E: no views
+        ],
+    };
+    let views: Vec<Vec<u64>> = vec![
+        vec![1, 2],
+        vec![3],
+        vec![1],
+        vec![2],
+        vec![3],
+        vec![1, 2],
+        vec![3],
+        vec![9],
+        vec![3],
+        vec![],
+    ];
+    // With half of the smaller room's views shared: A + B (2 of 2), then D through B or A
+    // (1 of 2); C and E stay.
+    let mut p = make();
+    assert_eq!(join_covisible_rooms(&mut p, &views, 0.5).unwrap(), 2);
+    assert_eq!(
+        p.rooms,
+        vec![
+            room(0, &[0, 1, 2, 3, 4, 7, 8]),
+            room(1, &[5, 6]),
+            room(0, &[9])
+        ]
+    );
+    assert_eq!(p.labels, make().labels);
+    // A stricter share keeps D apart.
+    let mut p = make();
+    assert_eq!(join_covisible_rooms(&mut p, &views, 0.6).unwrap(), 1);
+    assert_eq!(
+        p.rooms,
+        vec![
+            room(0, &[0, 1, 2, 3, 4]),
+            room(1, &[5, 6]),
+            room(0, &[7, 8]),
+            room(0, &[9])
+        ]
+    );
+    // Bad input leaves the partition as it was.
+    let mut p = make();
+    assert!(matches!(
+        join_covisible_rooms(&mut p, &views, 0.0),
+        Err(RegionsError::InvalidParameter { .. })
+    ));
+    assert!(matches!(
+        join_covisible_rooms(&mut p, &views[..5], 0.5),
+        Err(RegionsError::LengthMismatch { .. })
+    ));
+    assert_eq!(p, make());
+}
