@@ -800,11 +800,20 @@ fn report(opts: &Opts) -> Result<()> {
         versions_line(&comps)
     );
     let maxload = ctx.load.iter().map(|l| l[0]).fold(0.0, f64::max);
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let sharing = if maxload > cores as f64 + 0.2 {
+        format!(
+            "The 1-min load went above the machine's {cores} cores: other work shared it during the run, so absolute times are noisy"
+        )
+    } else {
+        format!(
+            "The 1-min load stayed within the machine's {cores} cores (the report runs one measurement process at a time, beside its own driver)"
+        )
+    };
     let _ = writeln!(
         w,
         "- Load average (1 / 5 / 15 min) at start {}, at end {}; the highest 1-min value sampled between measurements: {maxload:.2}. \
-         Other engineers were building on this 2-core machine during the run, so absolute times are noisy; the ratios pair ours \
-         and the peer within the same minutes.",
+         {sharing}; the ratios pair ours and the peer within the same minutes.",
         fmt_load(load_start),
         fmt_load(load_end)
     );
