@@ -448,7 +448,15 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         .collect();
     let gt_rooms_pts = sim::export::room_points(&world, 0.05);
     let gt_rooms: Vec<Vec<[f64; 3]>> = gt_rooms_pts.iter().map(|r| r.points.clone()).collect();
-    let tile_scores = regions::region_precision_recall(&tile_rooms, &gt_rooms)?;
+    // Ground-truth rooms flattened once, for the tile, filled and per-room scores.
+    let flat = |rooms: &[Vec<[f64; 3]>]| {
+        rooms
+            .iter()
+            .map(|r| regions::metrics::FlatRoom::from_points(r))
+            .collect::<std::result::Result<Vec<_>, _>>()
+    };
+    let gt_flat = flat(&gt_rooms)?;
+    let tile_scores = regions::metrics::precision_recall_flat(&flat(&tile_rooms)?, &gt_flat);
     // Dense coverage of the floor mask (HOV-SG's evaluation area) by nearest place.
     let floor: Vec<[f64; 3]> = gt_rooms.iter().flatten().copied().collect();
     let centres: Vec<Vec<[f64; 3]>> = partition
@@ -468,14 +476,8 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         })
         .collect();
     let pred_rooms = regions::metrics::fill_floor(&centres, &floor, 1.5)?;
-    let scores = regions::region_precision_recall(&pred_rooms, &gt_rooms)?;
-    let flat = |rooms: &[Vec<[f64; 3]>]| {
-        rooms
-            .iter()
-            .map(|r| regions::metrics::FlatRoom::from_points(r))
-            .collect::<std::result::Result<Vec<_>, _>>()
-    };
-    let (pred_flat, gt_flat) = (flat(&pred_rooms)?, flat(&gt_rooms)?);
+    let pred_flat = flat(&pred_rooms)?;
+    let scores = regions::metrics::precision_recall_flat(&pred_flat, &gt_flat);
     let per_room: Vec<RoomRecall> = gt_rooms_pts
         .iter()
         .zip(&gt_flat)
