@@ -348,6 +348,18 @@ fn eval_commands_score_known_answers() {
     assert!(e.contains("rooms_pred.json"), "{e}");
 }
 
+/// A child process that is killed when a failing test unwinds past it.
+struct KillOnDrop(Option<std::process::Child>);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 #[test]
 fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
     let tmp = tempfile::tempdir().unwrap();
@@ -448,25 +460,31 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
     )
     .unwrap();
     let live_map = tmp.path().join("live-map");
-    let mut child = Command::new(bin())
-        .args([
-            "map",
-            "--realtime",
-            "--input",
-            list.to_str().unwrap(),
-            "--intrinsics",
-            tum.join("intrinsics.json").to_str().unwrap(),
-            "--models",
-            models_toml.to_str().unwrap(),
-            "--out",
-            live_map.to_str().unwrap(),
-            "--idle-s",
-            "120",
-        ])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    // The list ends with `END`; the idle limit only ends a run whose test died before appending
+    // it, so it must outlast the query and the refused second writer below however loaded the
+    // machine is: with 120 s, a CI run (22 tests in parallel on 2 cores) saw the mapper end after
+    // the first half (here they take 0.2 s, the first submap 1.7 s).
+    let mut child = KillOnDrop(Some(
+        Command::new(bin())
+            .args([
+                "map",
+                "--realtime",
+                "--input",
+                list.to_str().unwrap(),
+                "--intrinsics",
+                tum.join("intrinsics.json").to_str().unwrap(),
+                "--models",
+                models_toml.to_str().unwrap(),
+                "--out",
+                live_map.to_str().unwrap(),
+                "--idle-s",
+                "900",
+            ])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    ));
     let t0 = Instant::now();
     let has_submap = |dir: &Path| {
         std::fs::read(dir.join("map.json"))
@@ -476,7 +494,7 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
     };
     while !has_submap(&live_map) {
         assert!(
-            child.try_wait().unwrap().is_none(),
+            child.0.as_mut().unwrap().try_wait().unwrap().is_none(),
             "the live mapper exited early"
         );
         assert!(
@@ -485,6 +503,7 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
+    let t_first = t0.elapsed();
     let during = run_json(&["query", live_map.to_str().unwrap(), "sofa"]);
     assert!(during["status"].is_string(), "{during}");
     let second = run_err(
@@ -494,6 +513,11 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
             .collect::<Vec<_>>(),
     );
     assert!(second.contains("being mapped by process"), "{second}");
+    eprintln!(
+        "live: first submap after {:.1} s, query and second writer {:.1} s",
+        t_first.as_secs_f64(),
+        (t0.elapsed() - t_first).as_secs_f64()
+    );
     let mut rest = lines[FRAMES / 2..].join("\n");
     rest.push_str("\nEND\n");
     let mut f = std::fs::OpenOptions::new()
@@ -502,7 +526,7 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
         .unwrap();
     std::io::Write::write_all(&mut f, rest.as_bytes()).unwrap();
     drop(f);
-    let out = child.wait_with_output().unwrap();
+    let out = child.0.take().unwrap().wait_with_output().unwrap();
     assert!(out.status.success());
     let v: Value = serde_json::from_str(
         String::from_utf8(out.stdout)
