@@ -95,6 +95,27 @@ pub struct QueryConfig {
     /// camera is 0.9 m high: close views cut off wardrobes and bookshelves at the top and their
     /// boxes came out 0.63 of their height (our choice: 0.05; 0 disables).
     pub truncated_margin: f64,
+    /// A candidate that would be skipped because it sees a mapped instance from a side it was
+    /// seen from is still segmented when at least this fraction of the surface it shows was in
+    /// no view segmented so far in this query (its depth samples are checked against every such
+    /// view's frustum and depth, with [`Self::occlusion_tolerance`]): the paper's rule assumes a
+    /// view that sees a mapped object adds nothing, but the instances of one query lie side by
+    /// side, and the part of the scene beyond the first view's border holds the ones it cut off.
+    /// On the sim's apartment with ground-truth poses and depth (example `gt_world`, seed 0), 12
+    /// of the heart's 45 washers lay outside the one view that found the other 33, and every view
+    /// that showed them also showed found ones. Our choice: 0.3; above 1 disables.
+    pub novel_surface_fraction: f64,
+    /// [`Self::novel_surface_fraction`] counts only the surface within this distance (metres) of
+    /// the box of a mapped instance in the candidate's frustum (beyond half its diagonal from its
+    /// centre; 0: the whole image), where the instances that the earlier views cut off lie. With
+    /// ground-truth poses and depth (example `gt_world`), strict recall / IoU / segmenter calls
+    /// on seed 0 were 0.794 / 0.628 / 696 without the novelty rule, 0.897 / 0.765 / 890 with the
+    /// whole image, 0.897 / 0.735 / 773 with 0.5 m; on seed 1 0.504 / 0.408 / 608, 0.521 / 0.426
+    /// / 774 and 0.521 / 0.429 / 683 (its 45 washers rank below the similarity cutoff); with
+    /// noisy depth on seed 0 0.770 / 0.306 / 665, 0.865 / 0.305 / 858 and 0.881 / 0.308 / 750.
+    /// Our choice: 0.5 (the recall of the whole image for an eighth more calls instead of a
+    /// quarter).
+    pub novel_surface_radius_m: f64,
 }
 
 impl Default for QueryConfig {
@@ -117,6 +138,8 @@ impl Default for QueryConfig {
             empty_view_angle_deg: 30.0,
             revisit_angle_deg: 40.0,
             truncated_margin: 0.05,
+            novel_surface_fraction: 0.3,
+            novel_surface_radius_m: 0.5,
         }
     }
 }
@@ -230,6 +253,9 @@ pub struct QueryStats {
     /// Candidates segmented although they see a mapped instance, because they see it from a new
     /// side.
     pub revisits: usize,
+    /// Candidates segmented although they see a mapped instance from a known side, because most
+    /// of what they show was in no segmented view (see [`QueryConfig::novel_surface_fraction`]).
+    pub novel_views: usize,
     /// Candidates skipped because their node has no transform yet.
     pub skipped_unposed: usize,
     /// Candidates skipped as near-duplicates of a view where the segmenter found nothing.
@@ -335,6 +361,133 @@ pub fn frustum_sees(
                 if !obs.is_finite() || obs >= p.z - margin {
                     return true;
                 }
+            }
+        }
+    }
+    false
+}
+
+/// Pixel step of the depth grids that [`shows_novel_surface`] samples and keeps.
+const NOVELTY_STEP: u32 = 8;
+
+/// A segmented view for [`shows_novel_surface`]: its pose, intrinsics and depth sampled every
+/// [`NOVELTY_STEP`] pixels (about 2.5 k values at 518 x 294).
+struct CoarseView {
+    camera_from_world: Matrix4<f64>,
+    world_from_camera: Matrix4<f64>,
+    intrinsics: crate::image::Intrinsics,
+    cols: u32,
+    rows: u32,
+    depth: Vec<f32>,
+}
+
+impl CoarseView {
+    fn new(
+        depth: &FloatImage,
+        intrinsics: &crate::image::Intrinsics,
+        camera_from_world: Matrix4<f64>,
+        world_from_camera: Matrix4<f64>,
+    ) -> Self {
+        let (cols, rows) = (
+            depth.width.div_ceil(NOVELTY_STEP),
+            depth.height.div_ceil(NOVELTY_STEP),
+        );
+        let mut d = Vec::with_capacity(cols as usize * rows as usize);
+        for j in 0..rows {
+            for i in 0..cols {
+                d.push(depth.at(i * NOVELTY_STEP, j * NOVELTY_STEP));
+            }
+        }
+        Self {
+            camera_from_world,
+            world_from_camera,
+            intrinsics: *intrinsics,
+            cols,
+            rows,
+            depth: d,
+        }
+    }
+
+    /// Whether world point `x` lies in this view's image, in front of the camera and not behind
+    /// its observed surface (`depth >= z - tolerance` at the nearest kept sample; unknown depth
+    /// does not hide).
+    fn sees(&self, x: &Point3<f64>, tolerance: f64) -> bool {
+        let Some(p) = transform_point(&self.camera_from_world, x) else {
+            return false;
+        };
+        let Some((u, v)) = self.intrinsics.project_to_pixel(&p.coords) else {
+            return false;
+        };
+        let (i, j) = (
+            ((u + NOVELTY_STEP / 2) / NOVELTY_STEP).min(self.cols - 1),
+            ((v + NOVELTY_STEP / 2) / NOVELTY_STEP).min(self.rows - 1),
+        );
+        let obs = f64::from(self.depth[(j * self.cols + i) as usize]);
+        !obs.is_finite() || obs <= 0.0 || obs >= p.z - tolerance
+    }
+}
+
+/// Whether at least `fraction` of the surface a keyframe shows was seen by none of `views`: its
+/// valid depth sampled every [`NOVELTY_STEP`] pixels, back-projected to world points `x` (only
+/// those within one of the balls `near`, given as centre and squared radius, unless `near` is
+/// empty), and `x` counts as seen when some view [`CoarseView::sees`] it. False without such
+/// points. Views are tried nearest camera first, and counting stops once the answer is known.
+fn shows_novel_surface(
+    depth: &FloatImage,
+    intrinsics: &crate::image::Intrinsics,
+    world_from_camera: &Matrix4<f64>,
+    views: &[CoarseView],
+    near: &[(Point3<f64>, f64)],
+    tolerance: f64,
+    fraction: f64,
+) -> bool {
+    let mut points = Vec::new();
+    for v in (NOVELTY_STEP / 2..depth.height).step_by(NOVELTY_STEP as usize) {
+        for u in (NOVELTY_STEP / 2..depth.width).step_by(NOVELTY_STEP as usize) {
+            let d = f64::from(depth.at(u, v));
+            if !(d.is_finite() && d > 0.0) {
+                continue;
+            }
+            let Some(x) = transform_point(world_from_camera, &intrinsics.backproject(u, v, d))
+            else {
+                continue;
+            };
+            if near.is_empty() || near.iter().any(|(c, r2)| (x - c).norm_squared() <= *r2) {
+                points.push(x);
+            }
+        }
+    }
+    if points.is_empty() {
+        return false;
+    }
+    let centre = transform_point(world_from_camera, &Point3::origin());
+    let mut order: Vec<(f64, &CoarseView)> = views
+        .iter()
+        .map(|w| {
+            let d = match (
+                centre,
+                transform_point(&w.world_from_camera, &Point3::origin()),
+            ) {
+                (Some(a), Some(b)) => (a - b).norm_squared(),
+                _ => f64::INFINITY,
+            };
+            (d, w)
+        })
+        .collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let n = points.len();
+    let need = ((fraction.max(0.0) * n as f64).ceil() as usize).max(1);
+    let (mut novel, mut seen) = (0usize, 0usize);
+    for x in &points {
+        if order.iter().any(|(_, w)| w.sees(x, tolerance)) {
+            seen += 1;
+            if seen > n - need.min(n) {
+                return false;
+            }
+        } else {
+            novel += 1;
+            if novel >= need {
+                return true;
             }
         }
     }
@@ -604,6 +757,8 @@ impl ObjectMemory {
         let mut empty_run = 0usize;
         // camera centre and optical axis of every view that gave no mask
         let mut empty_views: Vec<(Point3<f64>, Vector3<f64>)> = Vec::new();
+        // what every segmented view saw (for `novel_surface_fraction`)
+        let mut segmented: Vec<CoarseView> = Vec::new();
         let cos_max = cfg.empty_view_angle_deg.to_radians().cos();
         let view = |m: &Matrix4<f64>| -> Option<(Point3<f64>, Vector3<f64>)> {
             let c = transform_point(m, &Point3::origin())?;
@@ -677,8 +832,43 @@ impl ObjectMemory {
                 }
             }
             if seen {
-                stats.skipped_seen += 1;
-                continue;
+                let near: Vec<(Point3<f64>, f64)> = if cfg.novel_surface_radius_m > 0.0 {
+                    instances
+                        .iter()
+                        .filter(|i| {
+                            frustum_sees(
+                                &i.bbox,
+                                &camera_from_world,
+                                &meta.intrinsics,
+                                None,
+                                cfg.occlusion_tolerance,
+                            )
+                        })
+                        .map(|i| {
+                            let r = 0.5 * i.bbox.extents.norm() + cfg.novel_surface_radius_m;
+                            (i.bbox.center, r * r)
+                        })
+                        .collect()
+                } else {
+                    Vec::new()
+                };
+                let novel = cfg.novel_surface_fraction <= 1.0
+                    && depth.as_ref().is_some_and(|d| {
+                        shows_novel_surface(
+                            d,
+                            &meta.intrinsics,
+                            &world_from_camera,
+                            &segmented,
+                            &near,
+                            cfg.occlusion_tolerance,
+                            cfg.novel_surface_fraction,
+                        )
+                    });
+                if !novel {
+                    stats.skipped_seen += 1;
+                    continue;
+                }
+                stats.novel_views += 1;
             }
             stats.revisits += usize::from(revisit);
             let image = self.store.load_image(c)?;
@@ -693,15 +883,36 @@ impl ObjectMemory {
                 .iter()
                 .filter(|m| m.score >= cfg.mask_score_threshold)
                 .collect();
+            let track = cfg.novel_surface_fraction <= 1.0;
             if kept.is_empty() {
                 empty_run += 1;
                 empty_views.extend(this_view);
+                if track {
+                    let d = match depth {
+                        Some(d) => d,
+                        None => self.store.load_depth(c)?,
+                    };
+                    segmented.push(CoarseView::new(
+                        &d,
+                        &meta.intrinsics,
+                        camera_from_world,
+                        world_from_camera,
+                    ));
+                }
                 continue;
             }
             let depth = match depth {
                 Some(d) => d,
                 None => self.store.load_depth(c)?,
             };
+            if track {
+                segmented.push(CoarseView::new(
+                    &depth,
+                    &meta.intrinsics,
+                    camera_from_world,
+                    world_from_camera,
+                ));
+            }
             let confidence = self.store.load_confidence(c)?;
             let mut found = 0usize;
             for m in kept {

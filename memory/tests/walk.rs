@@ -1,6 +1,8 @@
 //! The candidate walk and instance formation on small worlds with known truth (tests/common):
 //! patience over spatially distinct empty views, touching parts kept apart, a second side of an
-//! object fused into it (revisits), and occluded objects not fused through the mask votes.
+//! object fused into it (revisits), instances beyond the first view's border found from a view
+//! that also shows found ones (novel surface), and occluded objects not fused through the mask
+//! votes.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
@@ -196,6 +198,7 @@ fn a_second_side_of_an_object_completes_its_box() {
     let dir = tempfile::tempdir().unwrap();
     let paper = QueryConfig {
         revisit_angle_deg: 180.0,
+        novel_surface_fraction: 2.0,
         ..QueryConfig::default()
     };
     let mem = memory_of(dir.path(), &w, &views, 0.005, paper);
@@ -299,6 +302,7 @@ fn an_object_cut_off_by_the_image_border_is_segmented_again_from_a_view_that_hol
     let dir = tempfile::tempdir().unwrap();
     let paper = QueryConfig {
         truncated_margin: 0.0,
+        novel_surface_fraction: 2.0,
         ..QueryConfig::default()
     };
     let mem = memory_of(dir.path(), &w, &views, 0.0, paper);
@@ -328,4 +332,78 @@ fn an_object_cut_off_by_the_image_border_is_segmented_again_from_a_view_that_hol
         whole.center
     );
     assert!((short.center.z - g.center.z).abs() < 0.2);
+}
+
+#[test]
+fn instances_beyond_the_first_views_border_are_found_from_a_view_that_also_shows_found_ones() {
+    // nine 6 cm washers in a row on a wall, 0.3 m apart; view A (1.5 m from the wall, half field
+    // of view 29 degrees: x in [-0.83, 0.83]) shows the first five, view B (x in [0.47, 2.13])
+    // the fifth, which A mapped, and the four beyond A's border, from the same side as A
+    let mut boxes = vec![b("wall", [-2.0, 0.0, 0.0], [3.0, 0.1, 2.5])];
+    for i in 0..9 {
+        let x = -0.5 + 0.3 * f64::from(i);
+        boxes.push(b("washer", [x, -0.02, 1.0], [x + 0.06, 0.0, 1.06]));
+    }
+    let w = TestWorld { boxes };
+    let views = [
+        ([0.0, -1.5, 1.03], [0.0, 0.0, 1.03]),
+        ([1.3, -1.5, 1.03], [1.3, 0.0, 1.03]),
+    ];
+    let cands = [(0u32, 0.9f32), (1, 0.85)];
+    let base = QueryConfig {
+        cloud: CloudParams {
+            erode_radius: 0,
+            ..CloudParams::default()
+        },
+        min_extent_m: 0.02,
+        // the paper's rule for a known side, so that only the novelty rule can segment view B
+        revisit_angle_deg: 180.0,
+        ..QueryConfig::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let paper = QueryConfig {
+        novel_surface_fraction: 2.0,
+        ..base
+    };
+    let mem = memory_of(dir.path(), &w, &views, 0.005, paper);
+    let s = seg(&w);
+    let (r, stats) = mem.resolve("washer", &cands, &s).unwrap();
+    assert_eq!(r.instances().len(), 5, "{stats:?}");
+    assert_eq!((stats.segmenter_calls, stats.skipped_seen), (1, 1));
+    let mem = ObjectMemory::new(mem.into_store(), base);
+    let (r, stats) = mem.resolve("washer", &cands, &s).unwrap();
+    assert_eq!(
+        (stats.segmenter_calls, stats.novel_views),
+        (2, 1),
+        "{stats:?}"
+    );
+    let found = r.instances();
+    assert_eq!(found.len(), 9, "{stats:?}");
+    // the washer both views show is one instance seen twice
+    assert_eq!(
+        found.iter().filter(|f| f.observations.len() == 2).count(),
+        1
+    );
+    for g in w.boxes.iter().filter(|b| b.class == "washer") {
+        let gb = gt_box(g);
+        assert!(
+            found
+                .iter()
+                .any(|f| clio_quirk_contains(&f.bbox, &gb.center)
+                    && clio_quirk_contains(&gb, &f.bbox.center)),
+            "washer at {:?}",
+            g.min
+        );
+    }
+    // a view that shows little beyond what A saw near the mapped washers (from 0.1 m further
+    // back and right: x in [-0.79, 0.99], 9 % of it beyond A's border) is still skipped
+    let views = [views[0], ([0.1, -1.6, 1.03], [0.1, 0.0, 1.03])];
+    let dir = tempfile::tempdir().unwrap();
+    let mem = memory_of(dir.path(), &w, &views, 0.005, base);
+    let (r, stats) = mem.resolve("washer", &cands, &s).unwrap();
+    assert_eq!(r.instances().len(), 5, "{stats:?}");
+    assert_eq!(
+        (stats.segmenter_calls, stats.skipped_seen, stats.novel_views),
+        (1, 1, 0)
+    );
 }
