@@ -319,6 +319,74 @@ impl PlacesLayer {
         g
     }
 
+    /// The connected component of every graph node, indexed by node index (`node_bound()` long):
+    /// components are numbered from 0 in the order of their smallest node index; indices of
+    /// removed nodes hold `usize::MAX`.
+    pub fn components(&self) -> Vec<usize> {
+        use petgraph::visit::NodeIndexable;
+        let n = self.graph.node_bound();
+        let mut uf = petgraph::unionfind::UnionFind::<usize>::new(n);
+        for e in self.graph.edge_references() {
+            uf.union(e.source().index(), e.target().index());
+        }
+        let mut label = vec![usize::MAX; n];
+        let mut of_root: HashMap<usize, usize> = HashMap::new();
+        for v in self.graph.node_indices() {
+            let next = of_root.len();
+            label[v.index()] = *of_root.entry(uf.find(v.index())).or_insert(next);
+        }
+        label
+    }
+
+    /// Whether the floor segment between world points `a` and `b` crosses no wall: no submap saw
+    /// obstacle evidence at `(wall_min_height, overhang_max]` above the floor over a point of it
+    /// ([`Params::wall_min_height`]; low furniture does not count). Each submap's end points are
+    /// mapped into its frame (a projective map takes segments to segments) and the segment is
+    /// sampled every half cell there, as the edge test samples the overhang evidence. Meant for
+    /// points on the floor, such as place centres (the level of a sample is its height above the
+    /// submap's ground plane). Non-finite points see nothing.
+    pub fn line_of_sight(&self, a: &Point3<f64>, b: &Point3<f64>) -> bool {
+        if !(a
+            .coords
+            .iter()
+            .chain(b.coords.iter())
+            .all(|c| c.is_finite()))
+        {
+            return false;
+        }
+        let (lo, hi) = (a.inf(b), a.sup(b));
+        for s in &self.submaps {
+            let Some(bx) = s.blocked_box else { continue };
+            if (0..3).any(|k| hi[k] < bx.lo[k] || lo[k] > bx.hi[k]) || s.blocked.tall.is_empty() {
+                continue;
+            }
+            let inv = match s.submap_from_world {
+                Some(m) => m,
+                None => match s.world_from_submap.try_inverse() {
+                    Some(m) => m,
+                    None => continue,
+                },
+            };
+            let map = |x: &Point3<f64>| {
+                let h = inv * x.to_homogeneous();
+                (h.w > 0.0).then(|| Point3::from(h.xyz() / h.w))
+            };
+            let (Some(pa), Some(pb)) = (map(a), map(b)) else {
+                continue;
+            };
+            if !s.blocked.may_cross_wall(&pa, &pb) {
+                continue;
+            }
+            let k = ((pb - pa).norm() / (0.5 * s.blocked.cell))
+                .ceil()
+                .clamp(1.0, 4096.0) as usize;
+            if (0..=k).any(|i| s.blocked.wall(&(pa + (pb - pa) * (i as f64 / k as f64)))) {
+                return false;
+            }
+        }
+        true
+    }
+
     /// Number of places (graph nodes).
     pub fn len(&self) -> usize {
         self.graph.node_count()

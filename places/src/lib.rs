@@ -32,6 +32,10 @@
 //!    transforms move them; pruning is re-evaluated (in priority order, cascading) and edges re-formed
 //!    only near old and new tile positions (spatial hash). The result equals a from-scratch build.
 //! 6. **Planning**: Dijkstra (petgraph) between places or from arbitrary points ([`Route`]).
+//!    **Line of sight** ([`PlacesLayer::line_of_sight`]): a floor segment crosses no cell where a
+//!    submap saw obstacle evidence at `(wall_min_height, d_max]` ([`Params::wall_min_height`],
+//!    1.2 m: walls and tall furniture, not beds, tables or sofas); [`PlacesLayer::components`]
+//!    labels the graph's connected components (both for joining room fragments in `regions`).
 //! 7. **Serialization**: [`PlacesLayer::save`] / [`PlacesLayer::load`] (JSON, atomic write).
 //!
 //! The graph ([`PlacesGraph`], a petgraph `StableUnGraph<Place, f64>`) is exposed as is, so crates that

@@ -103,6 +103,13 @@ pub struct Params {
     /// the few-centimetre misregistration between submaps does not eat tiles along obstacle edges
     /// (a kept tile's centre is at least half a tile from its own submap's obstacle evidence).
     pub cross_submap_blocking: bool,
+    /// Obstacle evidence at heights in `(wall_min_height, overhang_max]` above the floor is kept in
+    /// a second raster per submap, of *walls* (and tall furniture: wardrobes, shelves, fridges),
+    /// for [`crate::PlacesLayer::line_of_sight`]: the floor on the two sides of a bed, a table or
+    /// a sofa sees itself across it, the floor of the next room does not see through the wall.
+    /// 1.2 m: above beds (~0.6 m), tables and desks (~0.75 m), sofas (~0.8 m) and counters
+    /// (~0.9 m); the sim's camera at 0.9 m sees walls over that band from any distance.
+    pub wall_min_height: f64,
     /// Plane-fit settings (lengths in world metres; converted to the submap's units by the local scale of
     /// `world_from_submap`).
     pub plane: PlaneFitParams,
@@ -128,6 +135,7 @@ impl Default for Params {
             support_tolerance: 0.001,
             max_extent: 100.0,
             cross_submap_blocking: true,
+            wall_min_height: 1.2,
             plane: PlaneFitParams::default(),
         }
     }
@@ -163,6 +171,18 @@ impl Params {
             return Err(PlacesError::InvalidParams {
                 name: "overhang_min",
                 reason: format!("must be in [0, overhang_max), got {}", self.overhang_min),
+            });
+        }
+        if !(self.wall_min_height.is_finite()
+            && self.wall_min_height >= self.overhang_min
+            && self.wall_min_height < self.overhang_max)
+        {
+            return Err(PlacesError::InvalidParams {
+                name: "wall_min_height",
+                reason: format!(
+                    "must be in [overhang_min, overhang_max), got {}",
+                    self.wall_min_height
+                ),
             });
         }
         if !(self.overlap_max.is_finite() && (0.0..1.0).contains(&self.overlap_max)) {

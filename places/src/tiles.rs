@@ -93,6 +93,11 @@ pub(crate) struct BlockedMap {
     pub cell: f64,
     pub level_spacing: f64,
     pub levels: Vec<BlockedLevel>,
+    /// The same rasters for evidence at `(wall_min_height, overhang_max]` above the level (a
+    /// subset of `levels`' cells): walls and tall furniture, for line-of-sight tests (maps saved
+    /// before it read as empty).
+    #[serde(default)]
+    pub tall: Vec<BlockedLevel>,
 }
 
 /// One level of a [`BlockedMap`]: a bit raster over absolute cells `[i0, i0 + w) x [j0, j0 + h)`.
@@ -167,9 +172,20 @@ impl BlockedLevel {
 impl BlockedMap {
     /// Builds every level's coarse index (after tiling and after loading).
     pub fn build_index(&mut self) {
-        for l in &mut self.levels {
+        for l in self.levels.iter_mut().chain(self.tall.iter_mut()) {
             l.build_coarse();
         }
+    }
+
+    /// [`BlockedMap::may_cross`] for the wall rasters (`tall`).
+    pub fn may_cross_wall(&self, x0: &Point3<f64>, x1: &Point3<f64>) -> bool {
+        self.may_cross_in(&self.tall, x0, x1)
+    }
+
+    /// [`BlockedMap::blocked`] for the wall rasters (`tall`): whether `x` lies over a cell with
+    /// obstacle evidence at `(wall_min_height, overhang_max]` above its level.
+    pub fn wall(&self, x: &Point3<f64>) -> bool {
+        self.hit(&self.tall, x)
     }
 
     /// Whether a point sampled on the segment `[x0, x1]` (submap frame) may lie over a blocked
@@ -179,9 +195,11 @@ impl BlockedMap {
     /// deviates from it by rounding only (`~1e-15` of the coordinates' magnitude, far below a cell
     /// under the guard below), so [`BlockedMap::blocked`] is `false` at every sample then.
     pub fn may_cross(&self, x0: &Point3<f64>, x1: &Point3<f64>) -> bool {
-        if self.levels.is_empty()
-            || self.cell.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
-        {
+        self.may_cross_in(&self.levels, x0, x1)
+    }
+
+    fn may_cross_in(&self, levels: &[BlockedLevel], x0: &Point3<f64>, x1: &Point3<f64>) -> bool {
+        if levels.is_empty() || self.cell.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return false;
         }
         let mag = x0.coords.amax() + x1.coords.amax() + self.origin.coords.amax();
@@ -199,14 +217,16 @@ impl BlockedMap {
             ifloor(b0.min(b1) / self.cell) - 1,
             ifloor(b0.max(b1) / self.cell) + 1,
         );
-        self.levels.iter().any(|l| l.may_hold(ci, cj))
+        levels.iter().any(|l| l.may_hold(ci, cj))
     }
 
     /// Whether the submap-frame point `x` lies over a blocked cell of its level.
     pub fn blocked(&self, x: &Point3<f64>) -> bool {
-        if self.levels.is_empty()
-            || self.cell.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
-        {
+        self.hit(&self.levels, x)
+    }
+
+    fn hit(&self, levels: &[BlockedLevel], x: &Point3<f64>) -> bool {
+        if levels.is_empty() || self.cell.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return false;
         }
         let d = x - self.origin;
@@ -216,7 +236,7 @@ impl BlockedMap {
         }
         let level = ifloor(hh / self.level_spacing + 0.5);
         let (i, j) = (ifloor(a / self.cell), ifloor(b / self.cell));
-        self.levels.iter().filter(|l| l.level == level).any(|l| {
+        levels.iter().filter(|l| l.level == level).any(|l| {
             let (di, dj) = (i - l.i0, j - l.j0);
             if di < 0 || dj < 0 || di as u32 >= l.w || dj as u32 >= l.h {
                 return false;
@@ -906,7 +926,9 @@ pub(crate) fn tile_submap(
         cell: r,
         level_spacing: ls,
         levels: Vec::new(),
+        tall: Vec::new(),
     };
+    let dwall = params.wall_min_height * inv_s;
     for (slot, l) in levels.iter_mut().enumerate() {
         if l.w < steps || l.h < steps {
             continue;
@@ -953,12 +975,28 @@ pub(crate) fn tile_submap(
             let t0 = f64::from(ifloor((base + dmin - l.blo) * l.ibw - 0.5) + 1);
             let t1 = f64::from(ifloor((base + dmax - l.blo) * l.ibw - 0.5));
             let band = band_bits(t0, t1);
+            // and in (base + wall_min_height, base + dmax]: walls
+            let tw = f64::from(ifloor((base + dwall - l.blo) * l.ibw - 0.5) + 1);
+            let wall_band = band_bits(tw, t1);
             let mut bits = vec![0u64; (w * h).div_ceil(64)];
+            let mut tall = vec![0u64; (w * h).div_ceil(64)];
             for (k, &m) in mask.iter().enumerate() {
                 if m & band != 0 {
                     bits[k / 64] |= 1 << (k % 64);
                 }
+                if m & wall_band != 0 {
+                    tall[k / 64] |= 1 << (k % 64);
+                }
             }
+            blocked.tall.push(BlockedLevel {
+                level: l.level,
+                i0: l.i0,
+                j0: l.j0,
+                w: w as u32,
+                h: h as u32,
+                bits: tall,
+                coarse: Vec::new(),
+            });
             blocked.levels.push(BlockedLevel {
                 level: l.level,
                 i0: l.i0,

@@ -515,3 +515,102 @@ fn floor_under_a_table_seen_from_another_submap_is_dropped() {
     assert_same_graph(&layer, &build(&Params::default(), &[a, b]), 1e-9);
     assert!(under_table(&layer, 0.05).is_empty());
 }
+
+#[test]
+fn line_of_sight_crosses_low_furniture_and_not_walls() {
+    // A 6 x 4 m floor split by a 2.5 m wall at x = 2 and, right of it, by a 0.6 m high bar
+    // (a bed across the room) over [3.5, 4.5] x [0, 4]; two submaps (the second moved and tilted,
+    // so the test runs through each submap's own frame).
+    let mut scene = Scene::default();
+    scene.floor((0.0, 6.0), (0.0, 4.0), 0.0, 0.05);
+    scene
+        .ground
+        .retain(|(p, _)| !((1.97..2.03).contains(&p.x) || (3.5..4.5).contains(&p.x)));
+    // (walls sampled every 2 cm, denser than the 3.1 cm cells: no holes)
+    scene.wall((2.0, 0.0), (2.0, 4.0), 2.5, 0.02);
+    scene.slab((3.5, 4.5), (0.0, 4.0), 0.6, 0.05);
+    scene.wall((3.5, 0.0), (3.5, 4.0), 0.6, 0.02);
+    scene.wall((4.5, 0.0), (4.5, 4.0), 0.6, 0.02);
+    let h1 = se3(0.3, 0.02, Vector3::new(0.4, -0.3, 0.0));
+    let subs = [
+        cut(
+            &scene,
+            0,
+            (-100.0, 100.0),
+            (-100.0, 2.0),
+            se3(0.0, 0.0, Vector3::zeros()),
+        ),
+        cut(&scene, 1, (-100.0, 100.0), (2.0, 100.0), h1),
+    ];
+    let layer = build(&Params::default(), &subs);
+    // the bar splits the floor right of the wall: no edge joins its two sides
+    let g = layer.graph();
+    assert!(g.edge_indices().all(|e| {
+        let (a, b) = g.edge_endpoints(e).unwrap();
+        let (xa, xb) = (g[a].centre.x, g[b].centre.x);
+        !(xa.min(xb) < 3.5 && xa.max(xb) > 4.5)
+    }));
+    // and three graph components: left of the wall, between wall and bar, right of the bar
+    let comp = layer.components();
+    let side = |x: f64| match x {
+        x if x < 2.0 => 0,
+        x if x < 3.5 => 1,
+        _ => 2,
+    };
+    let mut of_side = [None; 3];
+    for n in g.node_indices() {
+        let (s, c) = (side(g[n].centre.x), comp[n.index()]);
+        assert_eq!(*of_side[s].get_or_insert(c), c, "one component per side");
+    }
+    assert!(of_side.iter().all(Option::is_some));
+    assert!(
+        of_side[0] != of_side[1] && of_side[1] != of_side[2] && of_side[0] != of_side[2],
+        "{of_side:?} {:?}",
+        g.edge_indices()
+            .map(|e| {
+                let (a, b) = g.edge_endpoints(e).unwrap();
+                (g[a].centre.x, g[b].centre.x, g[a].centre.y, g[b].centre.y)
+            })
+            .filter(|(a, b, _, _)| side(*a) != side(*b))
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(comp.len(), petgraph::visit::NodeIndexable::node_bound(g));
+    let p = |x: f64, y: f64| Point3::new(x, y, 0.0);
+    for y in [0.5, 1.5, 2.5, 3.5] {
+        // across the wall: no; across the bar (in each submap's part of the floor): yes
+        assert!(
+            !layer.line_of_sight(&p(1.0, y), &p(3.0, y)),
+            "wall at y {y}"
+        );
+        assert!(layer.line_of_sight(&p(3.0, y), &p(5.5, y)), "bar at y {y}");
+        assert!(layer.line_of_sight(&p(0.3, y), &p(1.7, y + 0.3)));
+    }
+    // diagonal, from one submap's floor to the other's: the wall still blocks
+    assert!(!layer.line_of_sight(&p(0.5, 0.5), &p(5.5, 3.5)));
+    assert!(layer.line_of_sight(&p(2.5, 0.5), &p(5.5, 3.5)));
+    assert!(!layer.line_of_sight(&p(f64::NAN, 0.5), &p(5.5, 3.5)));
+    // negative control: with walls from 0.5 m the bar blocks the view too
+    let low = Params {
+        wall_min_height: 0.5,
+        ..Params::default()
+    };
+    let layer = build(&low, &subs);
+    assert!(!layer.line_of_sight(&p(3.0, 1.5), &p(5.5, 1.5)));
+    // and the range is checked
+    for bad in [0.01, 1.5, f64::NAN] {
+        let e = PlacesLayer::new(Params {
+            wall_min_height: bad,
+            ..Params::default()
+        });
+        assert!(
+            matches!(
+                e,
+                Err(PlacesError::InvalidParams {
+                    name: "wall_min_height",
+                    ..
+                })
+            ),
+            "{bad}"
+        );
+    }
+}
