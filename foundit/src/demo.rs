@@ -88,6 +88,9 @@ pub struct RoomReport {
     /// Rooms of the partition joined because one set of keyframes saw them (step 8,
     /// `regions::join_covisible_rooms`).
     pub covisible_joins: usize,
+    /// Joins of same-category rooms in different graph components whose places see each other
+    /// across furniture (`regions::join_visible_rooms` with `places::PlacesLayer::line_of_sight`).
+    pub visible_joins: usize,
     /// Per region query: the ground-truth rooms (names) that the returned regions mostly cover.
     pub region_queries: BTreeMap<String, Vec<String>>,
     /// Per ground-truth room (in the world's order): its best share against the predicted rooms
@@ -422,6 +425,28 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         &views,
         regions::closed_set::DEFAULT_COVISIBLE_SHARE,
     )?;
+    // Step 9: same-category rooms in different graph components whose places see each other
+    // across furniture (no wall between them) are one room.
+    let bound = petgraph::visit::NodeIndexable::node_bound(g);
+    let centres: Vec<[f64; 3]> = (0..bound)
+        .map(|i| {
+            g.node_weight(petgraph::stable_graph::NodeIndex::new(i))
+                .map_or([f64::NAN; 3], |p| [p.centre.x, p.centre.y, p.centre.z])
+        })
+        .collect();
+    let components = mapper.places().components();
+    let visible_joins = regions::join_visible_rooms(
+        &mut partition,
+        &centres,
+        &components,
+        regions::closed_set::DEFAULT_VISIBLE_GAP,
+        |i, j| {
+            let (a, b) = (centres[i], centres[j]);
+            mapper
+                .places()
+                .line_of_sight(&Point3::from(a), &Point3::from(b))
+        },
+    )?;
     let place_cloud = |nodes: &[usize]| -> Vec<[f64; 3]> {
         // Each place stands for its tile: fill it on the 0.05 m evaluation grid.
         let mut pts = Vec::new();
@@ -538,6 +563,7 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         predicted_rooms: pred_rooms.len(),
         gt_rooms: gt_rooms.len(),
         covisible_joins,
+        visible_joins,
         region_queries,
         per_room,
     };

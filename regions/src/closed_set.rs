@@ -31,6 +31,12 @@
 //!    both parts, but not through a wall). On the demo's seed 1 this joins the two parts of a
 //!    bedroom (57 + 18 places): room recall 0.827 -> 0.873, precision 0.948 -> 0.929 (two pure
 //!    fragments fewer in the mean).
+//! 9. Optional, with place positions, graph components and a line-of-sight test
+//!    ([`join_visible_rooms`]): rooms of one category in different graph components are joined
+//!    when two of their places at most 2.5 m apart see each other (no wall between them): floor
+//!    cut off by furniture that the cameras saw only from its own side. On the demo (seeds 0 / 1
+//!    / 2, after step 8) 1 / 1 / 2 joins: room recall 0.898 / 0.873 / 0.835 -> 0.910 / 0.913 /
+//!    0.897, precision 0.935 / 0.929 / 0.928 -> 0.926 / 0.921 / 0.908.
 //!
 //! For the HOV-SG metrics, whose ground-truth rooms are dense wall-bounded floor masks, cover the
 //! mask with [`crate::metrics::fill_floor`] (the paper's adaptation (b)): the places graph alone
@@ -440,13 +446,6 @@ pub fn join_covisible_rooms(
         .collect();
     let m = partition.rooms.len();
     let mut parent: Vec<usize> = (0..m).collect();
-    fn find(parent: &mut [usize], mut x: usize) -> usize {
-        while parent[x] != x {
-            parent[x] = parent[parent[x]];
-            x = parent[x];
-        }
-        x
-    }
     let mut joins = 0;
     for a in 0..m {
         for b in a + 1..m {
@@ -458,22 +457,44 @@ pub fn join_covisible_rooms(
                 continue;
             }
             let shared = sets[a].intersection(&sets[b]).count();
-            if shared as f64 >= min_shared * small as f64 {
-                let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
-                if ra != rb {
-                    parent[ra.max(rb)] = ra.min(rb);
-                    joins += 1;
-                }
+            if shared as f64 >= min_shared * small as f64 && union(&mut parent, a, b) {
+                joins += 1;
             }
         }
     }
-    if joins == 0 {
-        return Ok(0);
+    if joins > 0 {
+        merge_rooms(partition, &mut parent);
     }
+    Ok(joins)
+}
+
+/// Union-find root of `x`, with path halving.
+fn find(parent: &mut [usize], mut x: usize) -> usize {
+    while parent[x] != x {
+        parent[x] = parent[parent[x]];
+        x = parent[x];
+    }
+    x
+}
+
+/// Joins union `a` and `b` (the smaller root wins); whether they were apart.
+fn union(parent: &mut [usize], a: usize, b: usize) -> bool {
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    if ra == rb {
+        return false;
+    }
+    parent[ra.max(rb)] = ra.min(rb);
+    true
+}
+
+/// Replaces the rooms by the unions of `parent` (each with its root's category), places sorted,
+/// rooms in the order of their smallest place.
+fn merge_rooms(partition: &mut Partition, parent: &mut [usize]) {
+    let m = partition.rooms.len();
     let mut merged: Vec<Room> = Vec::new();
     let mut slot = vec![usize::MAX; m];
     for r in 0..m {
-        let root = find(&mut parent, r);
+        let root = find(parent, r);
         if slot[root] == usize::MAX {
             slot[root] = merged.len();
             merged.push(Room {
@@ -490,5 +511,112 @@ pub fn join_covisible_rooms(
     }
     merged.sort_by_key(|r| r.places.first().copied().unwrap_or(usize::MAX));
     partition.rooms = merged;
+}
+
+/// Default `max_gap` of [`join_visible_rooms`]: 2.5 m, the width of a double bed (1.6 m to 2 m)
+/// plus a tile on each side.
+pub const DEFAULT_VISIBLE_GAP: f64 = 2.5;
+
+/// Place pairs [`join_visible_rooms`] asks `sees` about per pair of rooms, nearest first.
+const VISIBLE_TRIES: usize = 32;
+
+/// Step 9 (optional, needs place positions, graph components and a line-of-sight test): joins
+/// rooms of one category that lie in *different components* of the places graph when a place of
+/// one and a place of the other, at most `max_gap` apart, see each other (`sees(i, j)`, e.g.
+/// `places::PlacesLayer::line_of_sight` between their centres: no wall between them). Returns
+/// the number of joins.
+///
+/// Floor cut off by furniture (a bed across a room, the floor between a bed and the wall) forms
+/// its own graph components, and the cameras that saw it may have seen nothing else of the room
+/// ([`join_covisible_rooms`] then cannot join it); across the furniture, the two floors see each
+/// other. Rooms of one component (two bedrooms off one corridor) never end up in one room: the
+/// graph already tells them apart, so a join needs the two sides' components to be disjoint,
+/// counting the rooms each side already joined. Up to 32 pairs per pair of rooms are tried,
+/// nearest first. Joins chain (union-find).
+///
+/// `positions[i]` and `components[i]` are the centre and the graph component of place `i`
+/// (`to_index`, as the partition).
+///
+/// # Errors
+/// [`RegionsError::LengthMismatch`] when `positions` or `components` is shorter than the
+/// partition's place range; [`RegionsError::InvalidParameter`] when `max_gap` is not finite and
+/// positive.
+pub fn join_visible_rooms(
+    partition: &mut Partition,
+    positions: &[[f64; 3]],
+    components: &[usize],
+    max_gap: f64,
+    mut sees: impl FnMut(usize, usize) -> bool,
+) -> Result<usize, RegionsError> {
+    if !(max_gap.is_finite() && max_gap > 0.0) {
+        return Err(RegionsError::InvalidParameter {
+            name: "max_gap",
+            value: max_gap,
+            why: "must be finite and > 0",
+        });
+    }
+    let needed = partition
+        .rooms
+        .iter()
+        .flat_map(|r| r.places.iter())
+        .max()
+        .map_or(0, |&i| i + 1);
+    for (what, got) in [
+        ("positions", positions.len()),
+        ("components", components.len()),
+    ] {
+        if got < needed {
+            return Err(RegionsError::LengthMismatch {
+                what,
+                expected: needed,
+                got,
+            });
+        }
+    }
+    // the components of each union, kept at its root
+    let mut comps: Vec<std::collections::BTreeSet<usize>> = partition
+        .rooms
+        .iter()
+        .map(|r| r.places.iter().map(|&i| components[i]).collect())
+        .collect();
+    let m = partition.rooms.len();
+    let mut parent: Vec<usize> = (0..m).collect();
+    let g2 = max_gap * max_gap;
+    let mut joins = 0;
+    for a in 0..m {
+        for b in a + 1..m {
+            let (room_a, room_b) = (&partition.rooms[a], &partition.rooms[b]);
+            let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+            if room_a.category != room_b.category || ra == rb || !comps[ra].is_disjoint(&comps[rb])
+            {
+                continue;
+            }
+            let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+            for &i in &room_a.places {
+                for &j in &room_b.places {
+                    let (p, q) = (positions[i], positions[j]);
+                    let d2 = (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>();
+                    if d2 <= g2 {
+                        pairs.push((d2, i, j));
+                    }
+                }
+            }
+            pairs.sort_by(|x, y| x.0.total_cmp(&y.0).then((x.1, x.2).cmp(&(y.1, y.2))));
+            if pairs
+                .iter()
+                .take(VISIBLE_TRIES)
+                .any(|&(_, i, j)| sees(i, j))
+                && union(&mut parent, a, b)
+            {
+                let (keep, gone) = (ra.min(rb), ra.max(rb));
+                let moved = std::mem::take(&mut comps[gone]);
+                comps[keep].extend(moved);
+                joins += 1;
+            }
+        }
+    }
+    if joins > 0 {
+        merge_rooms(partition, &mut parent);
+    }
     Ok(joins)
 }

@@ -13,6 +13,7 @@ pub mod query;
 
 pub use closed_set::{
     Partition, PartitionParams, Room, closed_set_partition, join_covisible_rooms,
+    join_visible_rooms,
 };
 pub use error::RegionsError;
 pub use gmm::{GmmParams, Mixture, Split, SplitKind, gmm_split, gmm_split_with};

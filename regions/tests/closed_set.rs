@@ -135,3 +135,87 @@ fn covisible_rooms_of_one_category_are_joined() {
     ));
     assert_eq!(p, make());
 }
+
+/// Step 9: rooms of one category in different graph components are joined when two of their
+/// places within the gap see each other; never through a wall, beyond the gap, across
+/// categories, or so that two rooms of one component end up in one room.
+#[test]
+fn visible_rooms_in_other_components_are_joined() {
+    use regions::{Partition, RegionsError, Room, join_visible_rooms};
+    let room = |category: usize, places: &[usize]| Room {
+        category,
+        places: places.to_vec(),
+    };
+    // places on a line (x), a wall at x = 5
+    let x = [0.0, 0.5, 1.0, 2.5, 3.0, 5.5, 6.0, 1.5, 2.0, 3.5];
+    let positions: Vec<[f64; 3]> = x.iter().map(|&x| [x, 0.0, 0.0]).collect();
+    let components = vec![0, 0, 0, 1, 1, 2, 2, 4, 4, 1];
+    let make = || Partition {
+        labels: vec![0; 10],
+        communities: vec![0; 10],
+        community_category: vec![0],
+        initial_labels: vec![0; 10],
+        normalized: Vec::new(),
+        rooms: vec![
+            room(0, &[0, 1, 2]), // A, component 0
+            room(0, &[3, 4]),    // B, component 1: 1.5 m from A, in sight
+            room(0, &[5, 6]),    // C, component 2: 2.5 m from B, behind the wall
+            room(1, &[7, 8]),    // D, another category between A and B
+            room(0, &[9]),       // F, component 1 like B, 2.5 m from A
+        ],
+    };
+    let mut asked = Vec::new();
+    let mut sees = |i: usize, j: usize| {
+        asked.push((i, j));
+        let (a, b) = (x[i].min(x[j]), x[i].max(x[j]));
+        !(a < 5.0 && b > 5.0)
+    };
+    let mut p = make();
+    assert_eq!(
+        join_visible_rooms(&mut p, &positions, &components, 2.5, &mut sees).unwrap(),
+        1
+    );
+    assert_eq!(
+        p.rooms,
+        vec![
+            room(0, &[0, 1, 2, 3, 4]),
+            room(0, &[5, 6]),
+            room(1, &[7, 8]),
+            room(0, &[9])
+        ]
+    );
+    // the nearest pair was asked first; C was asked (B-C within the gap) and refused by the wall
+    assert_eq!(asked[0], (2, 3));
+    assert!(asked.contains(&(4, 5)));
+    // without the wall C joins too; with a 1 m gap nothing is joined
+    let mut p = make();
+    assert_eq!(
+        join_visible_rooms(&mut p, &positions, &components, 2.5, |_, _| true).unwrap(),
+        2
+    );
+    assert_eq!(p.rooms[0], room(0, &[0, 1, 2, 3, 4, 5, 6]));
+    assert!(p.rooms.contains(&room(0, &[9])));
+    let mut p = make();
+    assert_eq!(
+        join_visible_rooms(&mut p, &positions, &components, 1.0, |_, _| true).unwrap(),
+        0
+    );
+    assert_eq!(p, make());
+    // bad input leaves the partition as it was
+    let mut p = make();
+    for gap in [0.0, f64::NAN] {
+        assert!(matches!(
+            join_visible_rooms(&mut p, &positions, &components, gap, |_, _| true),
+            Err(RegionsError::InvalidParameter { .. })
+        ));
+    }
+    assert!(matches!(
+        join_visible_rooms(&mut p, &positions[..9], &components, 2.5, |_, _| true),
+        Err(RegionsError::LengthMismatch { .. })
+    ));
+    assert!(matches!(
+        join_visible_rooms(&mut p, &positions, &components[..3], 2.5, |_, _| true),
+        Err(RegionsError::LengthMismatch { .. })
+    ));
+    assert_eq!(p, make());
+}
