@@ -421,12 +421,7 @@ pub fn join_covisible_rooms(
             why: "must be in (0, 1]",
         });
     }
-    let needed = partition
-        .rooms
-        .iter()
-        .flat_map(|r| r.places.iter())
-        .max()
-        .map_or(0, |&i| i + 1);
+    let needed = place_bound(partition);
     if views.len() < needed {
         return Err(RegionsError::LengthMismatch {
             what: "views",
@@ -466,6 +461,16 @@ pub fn join_covisible_rooms(
         merge_rooms(partition, &mut parent);
     }
     Ok(joins)
+}
+
+/// One past the largest place index of the partition's rooms (0 without places).
+fn place_bound(partition: &Partition) -> usize {
+    partition
+        .rooms
+        .iter()
+        .flat_map(|r| r.places.iter())
+        .max()
+        .map_or(0, |&i| i + 1)
 }
 
 /// Union-find root of `x`, with path halving.
@@ -555,12 +560,7 @@ pub fn join_visible_rooms(
             why: "must be finite and > 0",
         });
     }
-    let needed = partition
-        .rooms
-        .iter()
-        .flat_map(|r| r.places.iter())
-        .max()
-        .map_or(0, |&i| i + 1);
+    let needed = place_bound(partition);
     for (what, got) in [
         ("positions", positions.len()),
         ("components", components.len()),
