@@ -111,7 +111,8 @@ pub struct QueryConfig {
     /// ground-truth poses and depth (example `gt_world`), strict recall / IoU / segmenter calls
     /// on seed 0 were 0.794 / 0.628 / 696 without the novelty rule, 0.897 / 0.765 / 890 with the
     /// whole image, 0.897 / 0.735 / 773 with 0.5 m; on seed 1 0.504 / 0.408 / 608, 0.521 / 0.426
-    /// / 774 and 0.521 / 0.429 / 683 (its 45 washers rank below the similarity cutoff); with
+    /// / 774 and 0.521 / 0.429 / 683 (its 45 washers rank beyond the walk's patience); on seed 2
+    /// 0.678 / 0.570 / 569 without and 0.878 / 0.738 / 620 with 0.5 m (washers 20 -> 44 of 45); with
     /// noisy depth on seed 0 0.770 / 0.306 / 665, 0.865 / 0.305 / 858 and 0.881 / 0.308 / 750.
     /// Our choice: 0.5 (the recall of the whole image for an eighth more calls instead of a
     /// quarter).
