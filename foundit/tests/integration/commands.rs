@@ -462,8 +462,9 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
     let live_map = tmp.path().join("live-map");
     // The list ends with `END`; the idle limit only ends a run whose test died before appending
     // it, so it must outlast the query and the refused second writer below however loaded the
-    // machine is: with 120 s, a CI run (22 tests in parallel on 2 cores) saw the mapper end after
-    // the first half (here they take 0.2 s, the first submap 1.7 s).
+    // machine is: with 120 s, a CI run (where this test ended last, 156 s into its binary's run;
+    // it takes 26 s here) saw the mapper end after the first half (here the first submap appears
+    // after 1.7 s, and the query and the second writer take 0.2 s).
     let mut child = KillOnDrop(Some(
         Command::new(bin())
             .args([
