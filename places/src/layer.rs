@@ -8,7 +8,7 @@ use petgraph::visit::{EdgeRef, IntoEdgeReferences};
 use serde::{Deserialize, Serialize};
 
 use crate::plane::Plane;
-use crate::tiles::{BlockedMap, LocalTile, tile_submap};
+use crate::tiles::{BlockedMap, LocalTile, Raster, tile_submap};
 use crate::transform::{TileFrame, map_frame, validate};
 use crate::{Params, Place, PlaceId, PlacesError, SubmapId, SubmapObservation, UpdateSummary};
 
@@ -355,36 +355,12 @@ impl PlacesLayer {
             return false;
         }
         let (lo, hi) = (a.inf(b), a.sup(b));
-        for s in &self.submaps {
-            let Some(bx) = s.blocked_box else { continue };
-            if (0..3).any(|k| hi[k] < bx.lo[k] || lo[k] > bx.hi[k]) || s.blocked.tall.is_empty() {
-                continue;
-            }
-            let inv = match s.submap_from_world {
-                Some(m) => m,
-                None => match s.world_from_submap.try_inverse() {
-                    Some(m) => m,
-                    None => continue,
-                },
-            };
-            let map = |x: &Point3<f64>| {
-                let h = inv * x.to_homogeneous();
-                (h.w > 0.0).then(|| Point3::from(h.xyz() / h.w))
-            };
-            let (Some(pa), Some(pb)) = (map(a), map(b)) else {
-                continue;
-            };
-            if !s.blocked.may_cross_wall(&pa, &pb) {
-                continue;
-            }
-            let k = ((pb - pa).norm() / (0.5 * s.blocked.cell))
-                .ceil()
-                .clamp(1.0, 4096.0) as usize;
-            if (0..=k).any(|i| s.blocked.wall(&(pa + (pb - pa) * (i as f64 / k as f64)))) {
-                return false;
-            }
-        }
-        true
+        !self.submaps.iter().enumerate().any(|(o, s)| {
+            // the wall cells lie inside the submap's obstacle box
+            s.blocked_box
+                .is_some_and(|bx| (0..3).all(|k| hi[k] >= bx.lo[k] && lo[k] <= bx.hi[k]))
+                && self.segment_hits(o, Raster::Wall, a, b)
+        })
     }
 
     /// Number of places (graph nodes).
@@ -713,19 +689,21 @@ impl PlacesLayer {
     }
 
     /// Edge criterion (symmetric in `a`, `b`).
-    /// Whether the segment between two tiles' centres crosses a blocked cell of submap `o`. A
-    /// projective map takes segments to segments, so only the end points are mapped; the segment is
-    /// then sampled every half cell in the submap frame (obstacle evidence can be one cell wide, with
-    /// holes where its points were sparser than the cells). Segments whose bounding box (plus a
-    /// cell) holds no blocked cell of the coarse index are answered without sampling
-    /// ([`BlockedMap::may_cross`]; the same answer, as no sample can fall outside that box).
+    /// Whether the segment between two tiles' centres crosses a blocked cell of submap `o`
+    /// ([`Self::segment_hits`] on the overhang rasters).
     fn crosses_blocked(&self, o: usize, ta: &TileFrame, tb: &TileFrame) -> bool {
+        self.segment_hits(o, Raster::Overhang, &ta.centre, &tb.centre)
+    }
+
+    /// Whether the world segment `[a, b]` crosses a cell of submap `o`'s `which` rasters. A
+    /// projective map takes segments to segments, so only the end points are mapped; the segment
+    /// is then sampled in the submap frame ([`BlockedMap::segment_hits`]). False where an end
+    /// point maps to infinity or behind (`w <= 0`), or the transform is singular.
+    fn segment_hits(&self, o: usize, which: Raster, a: &Point3<f64>, b: &Point3<f64>) -> bool {
         let s = &self.submaps[o];
-        if s.blocked.levels.is_empty() {
+        if s.blocked.raster(which).is_empty() {
             return false;
         }
-        let d = tb.centre - ta.centre;
-        let (t0, t1) = (0.0, 1.0);
         let inv = match s.submap_from_world {
             Some(m) => m,
             None => match s.world_from_submap.try_inverse() {
@@ -737,16 +715,10 @@ impl PlacesLayer {
             let h = inv * x.to_homogeneous();
             (h.w > 0.0).then(|| Point3::from(h.xyz() / h.w))
         };
-        let (Some(a), Some(b)) = (map(&(ta.centre + d * t0)), map(&(ta.centre + d * t1))) else {
+        let (Some(pa), Some(pb)) = (map(a), map(b)) else {
             return false;
         };
-        if !s.blocked.may_cross(&a, &b) {
-            return false;
-        }
-        let k = ((b - a).norm() / (0.5 * s.blocked.cell))
-            .ceil()
-            .clamp(1.0, 4096.0) as usize;
-        (0..=k).any(|i| s.blocked.blocked(&(a + (b - a) * (i as f64 / k as f64))))
+        s.blocked.segment_hits(which, &pa, &pb)
     }
 
     fn edge_length(&self, a: &TileFrame, b: &TileFrame) -> Option<f64> {

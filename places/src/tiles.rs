@@ -100,6 +100,15 @@ pub(crate) struct BlockedMap {
     pub tall: Vec<BlockedLevel>,
 }
 
+/// Which rasters of a [`BlockedMap`] a test reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Raster {
+    /// Evidence at `(overhang_min, overhang_max]` above the level (edges, tile drops).
+    Overhang,
+    /// Evidence at `(wall_min_height, overhang_max]` above the level (line of sight).
+    Wall,
+}
+
 /// One level of a [`BlockedMap`]: a bit raster over absolute cells `[i0, i0 + w) x [j0, j0 + h)`.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub(crate) struct BlockedLevel {
@@ -177,28 +186,38 @@ impl BlockedMap {
         }
     }
 
-    /// [`BlockedMap::may_cross`] for the wall rasters (`tall`).
-    pub fn may_cross_wall(&self, x0: &Point3<f64>, x1: &Point3<f64>) -> bool {
-        self.may_cross_in(&self.tall, x0, x1)
+    /// The rasters of `which`.
+    pub fn raster(&self, which: Raster) -> &[BlockedLevel] {
+        match which {
+            Raster::Overhang => &self.levels,
+            Raster::Wall => &self.tall,
+        }
     }
 
-    /// [`BlockedMap::blocked`] for the wall rasters (`tall`): whether `x` lies over a cell with
-    /// obstacle evidence at `(wall_min_height, overhang_max]` above its level.
-    pub fn wall(&self, x: &Point3<f64>) -> bool {
-        self.hit(&self.tall, x)
+    /// Whether the submap-frame segment `[x0, x1]`, sampled every half cell (obstacle evidence
+    /// can be one cell wide, with holes where its points were sparser than the cells), has a
+    /// sample over a cell of the `which` rasters. Segments that [`BlockedMap::may_cross`] rules
+    /// out are answered without sampling: the same answer, as no sample can fall outside the box
+    /// it tests.
+    pub fn segment_hits(&self, which: Raster, x0: &Point3<f64>, x1: &Point3<f64>) -> bool {
+        if !self.may_cross(which, x0, x1) {
+            return false;
+        }
+        let levels = self.raster(which);
+        let k = ((x1 - x0).norm() / (0.5 * self.cell))
+            .ceil()
+            .clamp(1.0, 4096.0) as usize;
+        (0..=k).any(|i| self.hit(levels, &(x0 + (x1 - x0) * (i as f64 / k as f64))))
     }
 
-    /// Whether a point sampled on the segment `[x0, x1]` (submap frame) may lie over a blocked
-    /// cell: `false` only when no level holds a blocked cell within one cell of the box spanned by
-    /// the end points' plane coordinates. The plane coordinates are affine in `x`, so every point
-    /// of the segment has coordinates inside that box, and a sample computed in floating point
-    /// deviates from it by rounding only (`~1e-15` of the coordinates' magnitude, far below a cell
-    /// under the guard below), so [`BlockedMap::blocked`] is `false` at every sample then.
-    pub fn may_cross(&self, x0: &Point3<f64>, x1: &Point3<f64>) -> bool {
-        self.may_cross_in(&self.levels, x0, x1)
-    }
-
-    fn may_cross_in(&self, levels: &[BlockedLevel], x0: &Point3<f64>, x1: &Point3<f64>) -> bool {
+    /// Whether a point sampled on the segment `[x0, x1]` (submap frame) may lie over a cell of
+    /// the `which` rasters: `false` only when no level holds such a cell within one cell of the
+    /// box spanned by the end points' plane coordinates. The plane coordinates are affine in `x`,
+    /// so every point of the segment has coordinates inside that box, and a sample computed in
+    /// floating point deviates from it by rounding only (`~1e-15` of the coordinates' magnitude,
+    /// far below a cell under the guard below), so no sample lies over such a cell then.
+    pub fn may_cross(&self, which: Raster, x0: &Point3<f64>, x1: &Point3<f64>) -> bool {
+        let levels = self.raster(which);
         if levels.is_empty() || self.cell.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return false;
         }
@@ -1502,11 +1521,25 @@ mod tests {
                 let (a, b) = (ta.frame.centre, tb.frame.centre);
                 let k = ((b - a).norm() / (0.5 * bm.cell)).ceil().clamp(1.0, 4096.0) as usize;
                 let blocked = (0..=k).any(|i| bm.blocked(&(a + (b - a) * (i as f64 / k as f64))));
-                let may = bm.may_cross(&a, &b);
+                let may = bm.may_cross(Raster::Overhang, &a, &b);
                 assert!(
                     may || !blocked,
                     "submap {s}: may_cross false on a blocked segment"
                 );
+                assert_eq!(bm.segment_hits(Raster::Overhang, &a, &b), blocked);
+                // the wall cells are a subset of the blocked ones, and the same holds for them
+                let wall = (0..=k).any(|i| {
+                    bm.hit(
+                        bm.raster(Raster::Wall),
+                        &(a + (b - a) * (i as f64 / k as f64)),
+                    )
+                });
+                assert!(
+                    !wall || blocked,
+                    "submap {s}: a wall cell that is not blocked"
+                );
+                assert!(bm.may_cross(Raster::Wall, &a, &b) || !wall);
+                assert_eq!(bm.segment_hits(Raster::Wall, &a, &b), wall);
                 maybe += usize::from(may);
                 hits += usize::from(blocked);
             }
