@@ -371,11 +371,11 @@ pub fn frustum_sees(
 /// Pixel step of the depth grids that [`shows_novel_surface`] samples and keeps.
 const NOVELTY_STEP: u32 = 8;
 
-/// A segmented view for [`shows_novel_surface`]: its pose, intrinsics and depth sampled every
-/// [`NOVELTY_STEP`] pixels (about 2.5 k values at 518 x 294).
+/// A segmented view for [`shows_novel_surface`]: its pose, camera centre, intrinsics and depth
+/// sampled every [`NOVELTY_STEP`] pixels (about 2.5 k values at 518 x 294).
 struct CoarseView {
     camera_from_world: Matrix4<f64>,
-    world_from_camera: Matrix4<f64>,
+    centre: Option<Point3<f64>>,
     intrinsics: crate::image::Intrinsics,
     cols: u32,
     rows: u32,
@@ -387,7 +387,7 @@ impl CoarseView {
         depth: &FloatImage,
         intrinsics: &crate::image::Intrinsics,
         camera_from_world: Matrix4<f64>,
-        world_from_camera: Matrix4<f64>,
+        centre: Option<Point3<f64>>,
     ) -> Self {
         let (cols, rows) = (
             depth.width.div_ceil(NOVELTY_STEP),
@@ -401,7 +401,7 @@ impl CoarseView {
         }
         Self {
             camera_from_world,
-            world_from_camera,
+            centre,
             intrinsics: *intrinsics,
             cols,
             rows,
@@ -465,10 +465,7 @@ fn shows_novel_surface(
     let mut order: Vec<(f64, &CoarseView)> = views
         .iter()
         .map(|w| {
-            let d = match (
-                centre,
-                transform_point(&w.world_from_camera, &Point3::origin()),
-            ) {
+            let d = match (centre, w.centre) {
                 (Some(a), Some(b)) => (a - b).norm_squared(),
                 _ => f64::INFINITY,
             };
@@ -760,6 +757,7 @@ impl ObjectMemory {
         let mut empty_views: Vec<(Point3<f64>, Vector3<f64>)> = Vec::new();
         // what every segmented view saw (for `novel_surface_fraction`)
         let mut segmented: Vec<CoarseView> = Vec::new();
+        let track = cfg.novel_surface_fraction <= 1.0;
         let cos_max = cfg.empty_view_angle_deg.to_radians().cos();
         let view = |m: &Matrix4<f64>| -> Option<(Point3<f64>, Vector3<f64>)> {
             let c = transform_point(m, &Point3::origin())?;
@@ -853,7 +851,7 @@ impl ObjectMemory {
                 } else {
                     Vec::new()
                 };
-                let novel = cfg.novel_surface_fraction <= 1.0
+                let novel = track
                     && depth.as_ref().is_some_and(|d| {
                         shows_novel_surface(
                             d,
@@ -884,36 +882,27 @@ impl ObjectMemory {
                 .iter()
                 .filter(|m| m.score >= cfg.mask_score_threshold)
                 .collect();
-            let track = cfg.novel_surface_fraction <= 1.0;
-            if kept.is_empty() {
-                empty_run += 1;
-                empty_views.extend(this_view);
-                if track {
-                    let d = match depth {
-                        Some(d) => d,
-                        None => self.store.load_depth(c)?,
-                    };
-                    segmented.push(CoarseView::new(
-                        &d,
-                        &meta.intrinsics,
-                        camera_from_world,
-                        world_from_camera,
-                    ));
-                }
-                continue;
-            }
+            // depth is needed for the masks, and by the novelty rule for every segmented view
             let depth = match depth {
-                Some(d) => d,
-                None => self.store.load_depth(c)?,
+                Some(d) => Some(d),
+                None if track || !kept.is_empty() => Some(self.store.load_depth(c)?),
+                None => None,
             };
-            if track {
+            if track && let Some(d) = &depth {
+                let centre = this_view.map(|v| v.0);
                 segmented.push(CoarseView::new(
-                    &depth,
+                    d,
                     &meta.intrinsics,
                     camera_from_world,
-                    world_from_camera,
+                    centre,
                 ));
             }
+            // no usable mask (with masks the depth was loaded above)
+            let (false, Some(depth)) = (kept.is_empty(), depth) else {
+                empty_run += 1;
+                empty_views.extend(this_view);
+                continue;
+            };
             let confidence = self.store.load_confidence(c)?;
             let mut found = 0usize;
             for m in kept {
