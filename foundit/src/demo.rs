@@ -411,15 +411,21 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
     )?;
     let tile = config.places.tile_size;
     let g = mapper.places().graph();
+    // Per place index: the keyframes that saw it (step 8) and its centre (step 9).
+    let (views, place_centres): (Vec<Vec<u64>>, Vec<[f64; 3]>) = (0
+        ..petgraph::visit::NodeIndexable::node_bound(g))
+        .map(
+            |i| match g.node_weight(petgraph::stable_graph::NodeIndex::new(i)) {
+                Some(p) => (
+                    p.keyframes.iter().map(|k| k.keyframe.0).collect(),
+                    [p.centre.x, p.centre.y, p.centre.z],
+                ),
+                None => (Vec::new(), [f64::NAN; 3]),
+            },
+        )
+        .unzip();
     // Step 8: same-category rooms seen from the same keyframes are one room (floor that the
     // graph cannot reach past furniture).
-    let views: Vec<Vec<u64>> = (0..petgraph::visit::NodeIndexable::node_bound(g))
-        .map(|i| {
-            g.node_weight(petgraph::stable_graph::NodeIndex::new(i))
-                .map(|p| p.keyframes.iter().map(|k| k.keyframe.0).collect())
-                .unwrap_or_default()
-        })
-        .collect();
     let covisible_joins = regions::join_covisible_rooms(
         &mut partition,
         &views,
@@ -427,21 +433,14 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
     )?;
     // Step 9: same-category rooms in different graph components whose places see each other
     // across furniture (no wall between them) are one room.
-    let bound = petgraph::visit::NodeIndexable::node_bound(g);
-    let centres: Vec<[f64; 3]> = (0..bound)
-        .map(|i| {
-            g.node_weight(petgraph::stable_graph::NodeIndex::new(i))
-                .map_or([f64::NAN; 3], |p| [p.centre.x, p.centre.y, p.centre.z])
-        })
-        .collect();
     let components = mapper.places().components();
     let visible_joins = regions::join_visible_rooms(
         &mut partition,
-        &centres,
+        &place_centres,
         &components,
         regions::closed_set::DEFAULT_VISIBLE_GAP,
         |i, j| {
-            let (a, b) = (centres[i], centres[j]);
+            let (a, b) = (place_centres[i], place_centres[j]);
             mapper
                 .places()
                 .line_of_sight(&Point3::from(a), &Point3::from(b))
