@@ -280,6 +280,12 @@ impl FrameSource for Limited<'_> {
         }
         self.inner.frame(index)
     }
+    fn frame_ready(&mut self, index: usize) -> Result<bool> {
+        if self.limit.is_some_and(|l| index >= l) {
+            return Ok(true);
+        }
+        self.inner.frame_ready(index)
+    }
 }
 
 fn input_source<'a>(

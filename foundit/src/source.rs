@@ -6,8 +6,9 @@
 //! keyframe images. [`drive`] runs keyframe selection (pyramidal Lucas-Kanade, DESIGN.md
 //! "Geometric mapping") and batching (16 new keyframes + the overlap frame), adds each submap to
 //! the mapper and saves the map after each one, once the keyframe store's background writer has
-//! written its keyframes (checked between frames; at the latest when the next batch's geometry is
-//! done, and at the end), so those writes overlap with reading, tracking and the GFM.
+//! written its keyframes (checked between frames; before waiting for a live frame that has not
+//! arrived; at the latest when the next batch's geometry is done, and at the end), so those writes
+//! overlap with reading, tracking and the GFM, and a live map never waits for input unsaved.
 //!
 //! **Resuming.** The map folder is the state. A mapper reopened with [`Mapper::open`] knows the
 //! frame index of its last keyframe (the next submap's overlap frame); [`drive`] restarts the
@@ -63,6 +64,14 @@ pub trait FrameSource {
     /// The frame with this index; `None` past the end of the sequence. Indices are asked in
     /// increasing order, except that a resumed run first asks for its overlap frame again.
     fn frame(&mut self, index: usize) -> Result<Option<SourceFrame>>;
+    /// Whether [`FrameSource::frame`] would answer for `index` (a frame or the end) without
+    /// waiting for input. Sources that never wait (files, the simulator) are always ready; a live
+    /// source is not while the frame's line has not arrived, and [`drive`] saves a finished
+    /// submap before it blocks there.
+    fn frame_ready(&mut self, index: usize) -> Result<bool> {
+        let _ = index;
+        Ok(true)
+    }
 }
 
 /// The models that turn keyframes into a submap.
@@ -209,8 +218,10 @@ pub fn drive(
             return finish(mapper, models, stats, start, false);
         }
         // Commit the last submap as soon as its keyframe files are written (a live reader sees it
-        // at once); at the latest, the next submap's batch commits it.
-        if unsaved && mapper.memory().store().queued_writes() == 0 {
+        // at once), or before waiting for a live frame that has not arrived (the save waits for
+        // those writes; the input may not grow for a long time); at the latest, the next
+        // submap's batch commits it.
+        if unsaved && (mapper.memory().store().queued_writes() == 0 || !source.frame_ready(next)?) {
             commit(mapper, models)?;
             unsaved = false;
         }
@@ -442,7 +453,7 @@ fn close_loops(
 /// `END`) ends the sequence. Lines of earlier frames are kept, so loop closure can re-read any
 /// frame from its files.
 pub struct LiveFrames {
-    lines: Box<dyn std::io::BufRead + Send>,
+    lines: std::sync::mpsc::Receiver<std::io::Result<Option<String>>>,
     base: std::path::PathBuf,
     intrinsics: memory::Intrinsics,
     depth_scale: f64,
@@ -451,21 +462,56 @@ pub struct LiveFrames {
 }
 
 impl LiveFrames {
-    /// A live source over `lines`.
+    /// A live source over `lines`, read by a thread of its own (so that [`drive`] can tell
+    /// whether the next frame has arrived without blocking). The thread ends at the end of the
+    /// input or when the source is dropped and another line arrives.
     pub fn new(
-        lines: Box<dyn std::io::BufRead + Send>,
+        mut lines: Box<dyn std::io::BufRead + Send>,
         base: std::path::PathBuf,
         intrinsics: memory::Intrinsics,
         depth_scale: f64,
     ) -> Self {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            loop {
+                let mut line = String::new();
+                let msg = match lines.read_line(&mut line) {
+                    Ok(0) => Ok(None),
+                    Ok(_) if line.trim() == "END" => Ok(None),
+                    Ok(_) => Ok(Some(line)),
+                    Err(e) => Err(e),
+                };
+                let last = !matches!(msg, Ok(Some(_)));
+                if tx.send(msg).is_err() || last {
+                    return;
+                }
+            }
+        });
         Self {
-            lines,
+            lines: rx,
             base,
             intrinsics,
             depth_scale,
             seen: Vec::new(),
             ended: false,
         }
+    }
+
+    /// Takes one message of the reader thread.
+    fn take(&mut self, msg: std::io::Result<Option<String>>) -> Result<()> {
+        match msg.map_err(|source| PipelineError::Io {
+            path: "live input".into(),
+            source,
+        })? {
+            None => self.ended = true,
+            Some(line) => {
+                let t = line.trim();
+                if !t.is_empty() && !t.starts_with('#') {
+                    self.seen.push(t.to_string());
+                }
+            }
+        }
+        Ok(())
     }
 
     fn parse(&self, index: usize, line: &str) -> Result<SourceFrame> {
@@ -550,25 +596,25 @@ impl FrameSource for LiveFrames {
 
     fn frame(&mut self, index: usize) -> Result<Option<SourceFrame>> {
         while self.seen.len() <= index && !self.ended {
-            let mut line = String::new();
-            let n = self
-                .lines
-                .read_line(&mut line)
-                .map_err(|source| PipelineError::Io {
-                    path: "live input".into(),
-                    source,
-                })?;
-            let t = line.trim();
-            if n == 0 || t == "END" {
-                self.ended = true;
-            } else if !t.is_empty() && !t.starts_with('#') {
-                self.seen.push(t.to_string());
-            }
+            // a reader thread that is gone has sent its last message (the end or an error)
+            let msg = self.lines.recv().unwrap_or(Ok(None));
+            self.take(msg)?;
         }
         match self.seen.get(index) {
             Some(l) => Ok(Some(self.parse(index, &l.clone())?)),
             None => Ok(None),
         }
+    }
+
+    fn frame_ready(&mut self, index: usize) -> Result<bool> {
+        while self.seen.len() <= index && !self.ended {
+            match self.lines.try_recv() {
+                Ok(msg) => self.take(msg)?,
+                Err(std::sync::mpsc::TryRecvError::Empty) => return Ok(false),
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => self.ended = true,
+            }
+        }
+        Ok(true)
     }
 }
 
@@ -605,5 +651,105 @@ impl std::io::Read for TailReader {
             }
             std::thread::sleep(self.poll);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::mpsc;
+
+    /// Bytes that arrive when the test sends them (reading blocks until then, like a pipe).
+    struct Arriving {
+        rx: mpsc::Receiver<std::io::Result<Vec<u8>>>,
+    }
+
+    impl std::io::Read for Arriving {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            match self.rx.recv() {
+                Ok(Ok(b)) => {
+                    buf[..b.len()].copy_from_slice(&b);
+                    Ok(b.len())
+                }
+                Ok(Err(e)) => Err(e),
+                Err(_) => Ok(0),
+            }
+        }
+    }
+
+    fn live() -> (mpsc::Sender<std::io::Result<Vec<u8>>>, LiveFrames) {
+        let (tx, rx) = mpsc::channel();
+        let k = memory::Intrinsics {
+            fx: 100.0,
+            fy: 100.0,
+            cx: 32.0,
+            cy: 24.0,
+            width: 64,
+            height: 48,
+            pixel_centre: Default::default(),
+        };
+        let reader = Box::new(std::io::BufReader::new(Arriving { rx }));
+        (
+            tx,
+            LiveFrames::new(reader, "/nonexistent".into(), k, 5000.0),
+        )
+    }
+
+    /// Polls `frame_ready` for up to 5 s (the reader thread needs a moment).
+    fn becomes_ready(f: &mut LiveFrames, index: usize) -> bool {
+        let t = Instant::now();
+        while t.elapsed() < std::time::Duration::from_secs(5) {
+            if f.frame_ready(index).unwrap() {
+                return true;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        false
+    }
+
+    #[test]
+    fn a_live_frame_is_ready_once_its_line_arrives_and_the_end_is_ready_at_end() {
+        let (tx, mut f) = live();
+        assert!(!f.frame_ready(0).unwrap(), "nothing sent yet");
+        tx.send(Ok(b"a.png\n# a comment\n\nb.png\n".to_vec()))
+            .unwrap();
+        assert!(becomes_ready(&mut f, 1));
+        assert_eq!(
+            f.seen,
+            ["a.png", "b.png"],
+            "comments and blank lines are skipped"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        assert!(!f.frame_ready(2).unwrap(), "the third line has not arrived");
+        tx.send(Ok(b"END\nc.png\n".to_vec())).unwrap();
+        assert!(becomes_ready(&mut f, 2));
+        assert!(f.ended);
+        assert!(f.frame(2).unwrap().is_none(), "END ends the sequence");
+        assert_eq!(f.seen.len(), 2, "nothing after END is read");
+        // a listed frame whose file is missing is an error naming it, not a panic
+        let e = f.frame(0).unwrap_err().to_string();
+        assert!(e.contains("a.png"), "{e}");
+    }
+
+    #[test]
+    fn a_live_read_error_is_an_io_error_and_then_the_end() {
+        let (tx, mut f) = live();
+        tx.send(Err(std::io::Error::other("pipe broke"))).unwrap();
+        let t = Instant::now();
+        let e = loop {
+            match f.frame_ready(0) {
+                Err(e) => break e,
+                Ok(false) if t.elapsed().as_secs() < 5 => {
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                }
+                Ok(r) => panic!("no error seen (ready = {r})"),
+            }
+        };
+        assert!(matches!(e, PipelineError::Io { .. }), "{e}");
+        assert!(e.to_string().contains("live input"), "{e}");
+        assert!(
+            f.frame(0).unwrap().is_none(),
+            "the reader thread is gone: the input ended"
+        );
     }
 }

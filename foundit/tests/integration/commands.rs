@@ -452,7 +452,13 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
     let lines: Vec<String> = (0..FRAMES)
         .map(|i| format!("rgb/{i:06}.png depth/{i:06}.png {}", gt_lines[i]))
         .collect();
-    std::fs::write(&list, lines[..FRAMES / 2].join("\n") + "\n").unwrap();
+    // The first part ends with the frame that completes the first submap, so the mapper must
+    // save that submap while it waits for the next line: it used to save a submap only once its
+    // keyframe files were written as seen between frames, and blocked on the missing line
+    // before the background writer was done (on a loaded CI machine, with frames left in the
+    // first part; the map stayed without submaps until the idle limit ended the input).
+    let first_part = fb[15] + 1;
+    std::fs::write(&list, lines[..first_part].join("\n") + "\n").unwrap();
     let models_toml = tmp.path().join("models.toml");
     std::fs::write(
         &models_toml,
@@ -461,10 +467,8 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
     .unwrap();
     let live_map = tmp.path().join("live-map");
     // The list ends with `END`; the idle limit only ends a run whose test died before appending
-    // it, so it must outlast the query and the refused second writer below however loaded the
-    // machine is: with 120 s, a CI run (where this test ended last, 156 s into its binary's run;
-    // it takes 26 s here) saw the mapper end after the first half (here the first submap appears
-    // after 1.7 s, and the query and the second writer take 0.2 s).
+    // it, so it outlasts the query and the refused second writer below however loaded the machine
+    // is (here the first submap appears after 1.7 s; the query and the second writer take 0.2 s).
     let mut child = KillOnDrop(Some(
         Command::new(bin())
             .args([
@@ -519,7 +523,7 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
         t_first.as_secs_f64(),
         (t0.elapsed() - t_first).as_secs_f64()
     );
-    let mut rest = lines[FRAMES / 2..].join("\n");
+    let mut rest = lines[first_part..].join("\n");
     rest.push_str("\nEND\n");
     let mut f = std::fs::OpenOptions::new()
         .append(true)
