@@ -38,24 +38,94 @@ fn image_key(data: &[u8]) -> u64 {
     })
 }
 
+/// Instance ids of a rendered frame, run-length encoded (`(id, run)` over the row-major pixels):
+/// a keyframe's ids take a few kilobytes instead of 4 bytes a pixel, so a pose book can keep them
+/// for every keyframe of a map.
+#[derive(Debug, Clone, PartialEq)]
+struct InstanceRuns {
+    runs: Vec<(u32, u32)>,
+    pixels: usize,
+}
+
+impl InstanceRuns {
+    fn encode(ids: &[u32]) -> Self {
+        let mut runs: Vec<(u32, u32)> = Vec::new();
+        for &i in ids {
+            match runs.last_mut() {
+                Some((v, n)) if *v == i && *n < u32::MAX => *n += 1,
+                _ => runs.push((i, 1)),
+            }
+        }
+        runs.shrink_to_fit();
+        Self {
+            runs,
+            pixels: ids.len(),
+        }
+    }
+
+    fn decode(&self) -> Vec<u32> {
+        let mut out = Vec::with_capacity(self.pixels);
+        for &(v, n) in &self.runs {
+            out.extend(std::iter::repeat_n(v, n as usize));
+        }
+        out
+    }
+}
+
+/// What the book knows of one keyframe image.
+#[derive(Debug, Clone)]
+struct PoseEntry {
+    world_from_camera: Isometry3<f64>,
+    /// The rendered instance ids, when the frame was rendered in this process.
+    instances: Option<Arc<InstanceRuns>>,
+}
+
 /// Remembers which camera pose produced each keyframe image, so that the segmenter oracle (which
-/// needs ground-truth instance ids) can re-render exactly the image it is given.
+/// needs ground-truth instance ids) can segment exactly the image it is given. Frames recorded
+/// with [`Self::record_frame`] also keep their instance ids in RAM (run-length encoded, a few KB
+/// a keyframe), so the oracle need not render them again; a saved book keeps only the poses.
 #[derive(Debug, Default, Clone)]
 pub struct PoseBook {
-    poses: Arc<Mutex<HashMap<u64, Isometry3<f64>>>>,
+    poses: Arc<Mutex<HashMap<u64, PoseEntry>>>,
 }
 
 impl PoseBook {
     /// Records the pose of an image.
     pub fn record(&self, rgb: &[u8], world_from_camera: Isometry3<f64>) {
+        self.insert(rgb, world_from_camera, None);
+    }
+
+    /// Records the pose of an image rendered as `frame`, and its instance ids.
+    pub fn record_frame(&self, rgb: &[u8], world_from_camera: Isometry3<f64>, frame: &Frame) {
+        let runs = Arc::new(InstanceRuns::encode(&frame.instance));
+        self.insert(rgb, world_from_camera, Some(runs));
+    }
+
+    fn insert(&self, rgb: &[u8], pose: Isometry3<f64>, instances: Option<Arc<InstanceRuns>>) {
         if let Ok(mut m) = self.poses.lock() {
-            m.insert(image_key(rgb), world_from_camera);
+            m.insert(
+                image_key(rgb),
+                PoseEntry {
+                    world_from_camera: pose,
+                    instances,
+                },
+            );
         }
     }
 
     /// The pose of an image seen before.
     pub fn find(&self, rgb: &[u8]) -> Option<Isometry3<f64>> {
-        self.poses.lock().ok()?.get(&image_key(rgb)).copied()
+        Some(self.entry(rgb)?.world_from_camera)
+    }
+
+    fn entry(&self, rgb: &[u8]) -> Option<PoseEntry> {
+        self.poses.lock().ok()?.get(&image_key(rgb)).cloned()
+    }
+
+    /// The instance ids kept for an image ([`Self::record_frame`]), decoded; `None` when only
+    /// its pose is known.
+    pub fn instances(&self, rgb: &[u8]) -> Option<Vec<u32>> {
+        Some(self.entry(rgb)?.instances?.decode())
     }
 
     /// Number of images recorded.
@@ -75,7 +145,8 @@ impl PoseBook {
             .lock()
             .map_err(|_| PipelineError::Input("pose book lock poisoned".into()))?
             .iter()
-            .map(|(k, p)| {
+            .map(|(k, e)| {
+                let p = &e.world_from_camera;
                 let q = p.rotation.quaternion();
                 let t = p.translation.vector;
                 (*k, [t.x, t.y, t.z, q.i, q.j, q.k, q.w])
@@ -100,7 +171,11 @@ impl PoseBook {
         let book = Self::default();
         if let Ok(mut m) = book.poses.lock() {
             for (k, p) in rows {
-                m.insert(k, crate::geometry::isometry_from_tq(&p));
+                let entry = PoseEntry {
+                    world_from_camera: crate::geometry::isometry_from_tq(&p),
+                    instances: None,
+                };
+                m.insert(k, entry);
             }
         }
         Ok(book)
@@ -119,8 +194,9 @@ impl<E: LabelEmbedder> memory::TextEncoder for SimTextEncoder<'_, E> {
     }
 }
 
-/// `memory::Segmenter` over the simulator's segmenter oracle: it looks up the pose of the image,
-/// re-renders it (instance ids) and asks the oracle.
+/// `memory::Segmenter` over the simulator's segmenter oracle: it looks up the image in the pose
+/// book, takes the instance ids kept there (or re-renders them at the recorded pose) and asks the
+/// oracle.
 pub struct SimSegmenter<'a, E: LabelEmbedder> {
     /// The world.
     pub world: &'a World,
@@ -141,13 +217,17 @@ impl<E: LabelEmbedder> memory::Segmenter for SimSegmenter<'_, E> {
         let pose = self.poses.find(&image.data).ok_or_else(|| {
             ModelError::from("segmenter oracle: image is not a keyframe of this simulation")
         })?;
-        let frame = sim::render(self.world, &self.intrinsics, &pose);
+        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        let instances = match self.poses.instances(&image.data) {
+            Some(ids) if ids.len() == w as usize * h as usize => ids,
+            _ => sim::render(self.world, &self.intrinsics, &pose).instance,
+        };
         self.oracle
-            .segment(self.world, &frame, prompt)
+            .segment_instances(self.world, &instances, prompt)
             .into_iter()
             .map(|s| {
-                let mask = memory::Mask::new(frame.width, frame.height, s.mask)
-                    .map_err(|e| ModelError::from(e.to_string()))?;
+                let mask =
+                    memory::Mask::new(w, h, s.mask).map_err(|e| ModelError::from(e.to_string()))?;
                 Ok(ScoredMask {
                     mask,
                     score: s.score,
@@ -306,7 +386,7 @@ impl<E: LabelEmbedder> Models for SimModels<'_, E> {
 
     fn embed(&self, f: &SourceFrame) -> Result<Vec<f32>> {
         let (frame, pose) = self.sim_frame(f)?;
-        self.pose_book.record(&f.rgb.data, pose);
+        self.pose_book.record_frame(&f.rgb.data, pose, &frame);
         Ok(self
             .encoder
             .image_embedding(self.world, &frame, &pose, f.index as u64))
@@ -410,4 +490,82 @@ pub fn write_tum_sequence(
     }
     crate::dataset::write_tum_index(dir, &index, &memory_intrinsics(intrinsics))?;
     Ok(index.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use memory::Segmenter;
+    use sim::{HashingEmbedder, SegmenterParams, TrajectoryParams, WorldParams};
+
+    #[test]
+    fn instance_runs_round_trip_and_are_compact_on_a_rendered_frame() {
+        for ids in [vec![], vec![7], vec![1, 1, 2, 2, 2, 0, 1, 1], vec![0; 1000]] {
+            let r = InstanceRuns::encode(&ids);
+            assert_eq!(r.decode(), ids);
+        }
+        let world = World::generate(&WorldParams::default()).unwrap();
+        let poses = world.trajectory(&TrajectoryParams::default()).unwrap();
+        let k = Intrinsics::default();
+        let f = sim::render(&world, &k, &poses[400].world_from_camera);
+        let r = InstanceRuns::encode(&f.instance);
+        assert_eq!(r.decode(), f.instance);
+        // a frame's ids are large uniform regions: far fewer runs than pixels
+        assert!(
+            r.runs.len() * 20 < f.instance.len(),
+            "{} runs",
+            r.runs.len()
+        );
+    }
+
+    /// The segmenter's answer from the ids kept with the pose equals the answer from a fresh
+    /// render at that pose, and an image the book does not know is an error.
+    #[test]
+    fn kept_instance_ids_segment_like_a_render_at_the_recorded_pose() {
+        let world = World::generate(&WorldParams::default()).unwrap();
+        let poses = world.trajectory(&TrajectoryParams::default()).unwrap();
+        let k = Intrinsics::default();
+        let kept = PoseBook::default();
+        let posed_only = PoseBook::default();
+        let mut images = Vec::new();
+        for i in [0, 400, 900, 1500] {
+            let pose = poses[i].world_from_camera;
+            let f = sim::render(&world, &k, &pose);
+            kept.record_frame(&f.rgb, pose, &f);
+            posed_only.record(&f.rgb, pose);
+            images.push(RgbImage::new(f.width, f.height, f.rgb.clone()).unwrap());
+        }
+        assert!(kept.instances(&images[0].data).is_some());
+        assert!(posed_only.instances(&images[0].data).is_none());
+        let seg = |poses: PoseBook| SimSegmenter {
+            world: &world,
+            intrinsics: k,
+            oracle: SegmenterOracle::new(HashingEmbedder::default(), SegmenterParams::default()),
+            poses,
+        };
+        let (a, b) = (seg(kept), seg(posed_only));
+        let mut masks = 0;
+        for image in &images {
+            for prompt in ["sofa", "chair", "washer", "bed", "table"] {
+                let (x, y) = (
+                    a.segment(prompt, image).unwrap(),
+                    b.segment(prompt, image).unwrap(),
+                );
+                assert_eq!(x.len(), y.len(), "{prompt}");
+                for (p, q) in x.iter().zip(&y) {
+                    assert_eq!(p.score, q.score);
+                    assert_eq!(p.mask, q.mask);
+                }
+                masks += x.len();
+            }
+        }
+        assert!(masks > 0, "the prompts find something in these views");
+        let other = RgbImage::new(
+            k.width,
+            k.height,
+            vec![0; 3 * (k.width * k.height) as usize],
+        )
+        .unwrap();
+        assert!(a.segment("sofa", &other).is_err());
+    }
 }

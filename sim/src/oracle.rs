@@ -385,6 +385,13 @@ impl<E: LabelEmbedder> SegmenterOracle<E> {
 
     /// Instance masks for `prompt` in `frame`.
     pub fn segment(&self, world: &World, frame: &Frame, prompt: &str) -> Vec<Segment> {
+        self.segment_instances(world, &frame.instance, prompt)
+    }
+
+    /// [`Self::segment`] given only the frame's instance ids (row-major, as [`Frame::instance`]):
+    /// the oracle reads nothing else, so a caller that kept a keyframe's ids need not render it
+    /// again. Masks have `instance.len()` pixels.
+    pub fn segment_instances(&self, world: &World, instance: &[u32], prompt: &str) -> Vec<Segment> {
         let q = self.embedder.embed(prompt);
         let sims: Vec<f32> = world
             .classes()
@@ -402,7 +409,7 @@ impl<E: LabelEmbedder> SegmenterOracle<E> {
         let anc = ancestry(world);
         // Pixels per matching instance (a pixel of a part belongs to every matching ancestor).
         let mut masks: BTreeMap<u32, Vec<bool>> = BTreeMap::new();
-        for (k, &i) in frame.instance.iter().enumerate() {
+        for (k, &i) in instance.iter().enumerate() {
             if i == 0 {
                 continue;
             }
@@ -414,7 +421,7 @@ impl<E: LabelEmbedder> SegmenterOracle<E> {
                 if matching(o.class).is_some() {
                     masks
                         .entry(id.0)
-                        .or_insert_with(|| vec![false; frame.len()])[k] = true;
+                        .or_insert_with(|| vec![false; instance.len()])[k] = true;
                 }
             }
         }
