@@ -1,0 +1,261 @@
+//! Residuals that split an SL(4) element into its similarity part and the rest, for graphs whose
+//! nodes are projective frames (submaps of a geometric foundation model) of a metric world.
+//!
+//! Write `X = [[A, t], [pᵀ, w]]` (`A` 3x3, `t`, `p` 3-vectors, `w` scalar). `X` acts on points as a
+//! similarity (`x ↦ s R x + t'`) exactly when `p = 0` and `A = s R` with `R ∈ SO(3)`, `s > 0`,
+//! i.e. when `p = 0` and `C = (A/w)ᵀ(A/w)` is a multiple of the identity. The other 8 of the 15
+//! degrees of freedom are the **shape** of the frame: 5 of anisotropic stretch and shear (the
+//! symmetric traceless part of `C`) and 3 projective (`p`).
+//!
+//! A chain of submaps tied by between factors is determined up to one global SL(4) transform. A
+//! prior on the first submap fixes all 15 degrees, and the world then inherits the first submap's
+//! shape error (a GFM's affine distortion of 1 % is 5 cm at 5 m). [`SimilarityPriorResidual`] fixes
+//! only the similarity part (the metric anchor: gravity, height, scale, heading), and a weak
+//! [`ShapeResidual`] on every submap ("this frame is metric up to a similarity", with the GFM's
+//! distortion as its sigma) lets the shape of the world be set by all submaps together, so
+//! independent distortions average out instead of the first one being kept.
+
+use crate::factor::Residual;
+use crate::lie::SL4;
+use crate::linalg::{Real, c};
+use nalgebra::{DVector, Matrix3, Matrix4};
+
+/// Pairs `(i, j)`, `i <= j`, of the upper triangle of a symmetric 3x3 matrix.
+const UPPER: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
+
+/// The shape (non-similarity) part of a frame: `r(X) = [3C / tr(C) − I` (upper triangle, 6),
+/// `p / w` (3)`]`, with `C = (A/w)ᵀ(A/w)`; zero exactly when `X` is a similarity. For
+/// `X ≈ I + ε` the first block is `ε₃ + ε₃ᵀ − (2/3) tr(ε₃) I` (twice the symmetric traceless part of
+/// the linear block `ε₃`) and the second is the projective row, so sigmas of twice the expected
+/// affine distortion and of the expected projective entries make it the matching Gaussian prior.
+/// The projective block has units of 1 / length of the frame the matrix maps to.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ShapeResidual;
+
+impl ShapeResidual {
+    /// The residual of one matrix (the factor's residual, also usable directly).
+    pub fn of<T: Real>(x: &Matrix4<T>) -> DVector<T> {
+        let w = x[(3, 3)];
+        let a: Matrix3<T> = x.fixed_view::<3, 3>(0, 0).into_owned() / w;
+        let cm = a.transpose() * a;
+        let tr = cm.trace();
+        let mut r = DVector::zeros(9);
+        for (k, &(i, j)) in UPPER.iter().enumerate() {
+            let id = if i == j { T::one() } else { T::zero() };
+            r[k] = cm[(i, j)] * c::<T>(3.0) / tr - id;
+        }
+        for k in 0..3 {
+            r[6 + k] = x[(3, k)] / w;
+        }
+        r
+    }
+}
+
+impl Residual<SL4> for ShapeResidual {
+    fn dim(&self) -> usize {
+        9
+    }
+    fn residual<T: Real>(&self, x: &[SL4<T>]) -> DVector<T> {
+        Self::of(x[0].matrix())
+    }
+}
+
+/// A prior on the similarity part only: with `N = P⁻¹ X / N₄₄` (`P` the prior value) and `B` its
+/// linear block, `r = [rotation (B₂₃ − B₃₂, B₃₁ − B₁₃, B₁₂ − B₂₁)/2 (3), translation N₁₄..N₃₄
+/// (3), log(tr(B)/3) (1)]`. It vanishes at `X = P` and, to first order, for every `X = P (I + ε)`
+/// with `ε` in the shape directions of [`ShapeResidual`] (symmetric traceless linear block,
+/// projective row), so it fixes 7 degrees of freedom of a node and leaves its shape to the other
+/// factors. Translation is in the prior's units.
+#[derive(Debug, Clone)]
+pub struct SimilarityPriorResidual {
+    prior_inverse: Matrix4<f64>,
+}
+
+impl SimilarityPriorResidual {
+    /// A prior at `prior`.
+    pub fn new(prior: &SL4) -> Self {
+        Self {
+            prior_inverse: prior.inverse_matrix(),
+        }
+    }
+}
+
+impl Residual<SL4> for SimilarityPriorResidual {
+    fn dim(&self) -> usize {
+        7
+    }
+    fn residual<T: Real>(&self, x: &[SL4<T>]) -> DVector<T> {
+        let pinv = self.prior_inverse.map(c::<T>);
+        let n = pinv * x[0].matrix();
+        let n = n / n[(3, 3)];
+        let half = c::<T>(0.5);
+        let mut r = DVector::zeros(7);
+        r[0] = (n[(1, 2)] - n[(2, 1)]) * half;
+        r[1] = (n[(2, 0)] - n[(0, 2)]) * half;
+        r[2] = (n[(0, 1)] - n[(1, 0)]) * half;
+        for k in 0..3 {
+            r[3 + k] = n[(k, 3)];
+        }
+        r[6] = ((n[(0, 0)] + n[(1, 1)] + n[(2, 2)]) / c::<T>(3.0)).ln();
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lie::LieGroup;
+    use nalgebra::{Rotation3, Vector3};
+
+    fn similarity(s: f64, axis: Vector3<f64>, angle: f64, t: Vector3<f64>) -> Matrix4<f64> {
+        let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle);
+        let mut m = Matrix4::identity();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&(r.matrix() * s));
+        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+        m / m.determinant().powf(0.25)
+    }
+
+    #[test]
+    fn shape_residual_vanishes_exactly_on_similarities() {
+        let m = similarity(
+            1.7,
+            Vector3::new(0.3, -1.0, 0.4),
+            2.1,
+            Vector3::new(3.0, -2.0, 0.5),
+        );
+        assert!(ShapeResidual::of(&m).norm() < 1e-12);
+        // a stretch along x, a shear, a projective row: each shows
+        let mut stretch = Matrix4::identity();
+        stretch[(0, 0)] = 1.02;
+        let r = ShapeResidual::of(&(m * stretch));
+        assert!(r.norm() > 0.01, "{r}");
+        let mut shear = Matrix4::identity();
+        shear[(0, 1)] = 0.01;
+        assert!(ShapeResidual::of(&(m * shear)).norm() > 0.005);
+        let mut proj = Matrix4::identity();
+        proj[(3, 2)] = 0.003;
+        let r = ShapeResidual::of(&(m * proj));
+        assert!(r.rows(6, 3).norm() > 1e-3, "{r}");
+    }
+
+    #[test]
+    fn shape_residual_first_order_is_twice_the_symmetric_traceless_part() {
+        // X = I + h E for a linear-block E: r ~ h (E + Eᵀ - 2/3 tr(E) I)
+        let e: Matrix3<f64> = Matrix3::new(0.3, -0.2, 0.5, 0.1, -0.4, 0.2, 0.7, 0.0, 0.6);
+        let h = 1e-6;
+        let mut x = Matrix4::identity();
+        let block = Matrix3::identity() + e * h;
+        x.fixed_view_mut::<3, 3>(0, 0).copy_from(&block);
+        let r: DVector<f64> = ShapeResidual::of(&x);
+        let expect = (e + e.transpose() - Matrix3::identity() * (2.0 / 3.0 * e.trace())) * h;
+        for (k, &(i, j)) in UPPER.iter().enumerate() {
+            assert!(
+                (r[k] - expect[(i, j)]).abs() < 1e-11,
+                "{k}: {} vs {}",
+                r[k],
+                expect[(i, j)]
+            );
+        }
+    }
+
+    #[test]
+    fn similarity_prior_ignores_shape_to_first_order_and_sees_every_similarity_direction() {
+        let p = SL4::from_matrix(similarity(
+            0.8,
+            Vector3::new(1.0, 2.0, -0.5),
+            0.7,
+            Vector3::new(-1.0, 0.3, 2.0),
+        ))
+        .unwrap();
+        let res = SimilarityPriorResidual::new(&p);
+        let at = |m: Matrix4<f64>| res.residual(&[SL4::from_matrix_unchecked(m)]);
+        assert!(at(p.matrix().clone_owned()).norm() < 1e-12);
+        let h = 1e-6;
+        // shape directions: symmetric traceless linear block, projective row
+        let mut shape = Matrix4::identity();
+        shape[(0, 1)] = h;
+        shape[(1, 0)] = h;
+        shape[(2, 2)] = 1.0 + h;
+        shape[(0, 0)] = 1.0 - h;
+        shape[(3, 1)] = h;
+        assert!(at(p.matrix() * shape).norm() < 1e-10);
+        // similarity directions: each moves the residual by about h
+        for k in 0..7 {
+            let mut g = Matrix4::identity();
+            match k {
+                0 => {
+                    g[(1, 2)] = h;
+                    g[(2, 1)] = -h;
+                }
+                1 => {
+                    g[(2, 0)] = h;
+                    g[(0, 2)] = -h;
+                }
+                2 => {
+                    g[(0, 1)] = h;
+                    g[(1, 0)] = -h;
+                }
+                3..=5 => g[(k - 3, 3)] = h,
+                _ => {
+                    for i in 0..3 {
+                        g[(i, i)] = 1.0 + h;
+                    }
+                }
+            }
+            let r = at(p.matrix() * g);
+            assert!((r.norm() - h).abs() < 1e-9, "{k}: {r}");
+        }
+    }
+
+    #[test]
+    fn the_autodiff_jacobians_match_finite_differences() {
+        use crate::factor::{AutoFactor, Factor};
+        use crate::noise::GaussianNoise;
+        use crate::values::{Key, Values};
+        let x = SL4::from_matrix(
+            similarity(
+                1.2,
+                Vector3::new(0.0, 0.3, 1.0),
+                0.4,
+                Vector3::new(1.0, 2.0, 0.1),
+            ) * Matrix4::new(
+                1.01, 0.004, 0.0, 0.0, 0.0, 0.99, 0.01, 0.0, 0.002, 0.0, 1.0, 0.0, 0.001, 0.0,
+                -0.002, 1.0,
+            ),
+        )
+        .unwrap();
+        let prior = SL4::from_matrix(similarity(1.0, Vector3::z(), 0.3, Vector3::x())).unwrap();
+        let key = Key::<SL4>::new(0);
+        let mut values = Values::new();
+        values.insert(key, x.clone());
+        let shape = AutoFactor::new(
+            &[key],
+            ShapeResidual,
+            GaussianNoise::isotropic(9, 1.0).unwrap(),
+        )
+        .unwrap();
+        let sim = AutoFactor::new(
+            &[key],
+            SimilarityPriorResidual::new(&prior),
+            GaussianNoise::isotropic(7, 1.0).unwrap(),
+        )
+        .unwrap();
+        let factors: [&dyn Factor; 2] = [&shape, &sim];
+        for f in factors {
+            let (r0, j) = f.linearize(&values).unwrap();
+            let h = 1e-6;
+            for k in 0..15 {
+                let mut d = DVector::zeros(15);
+                d[k] = h;
+                let mut v = Values::new();
+                v.insert(key, x.oplus(&d));
+                let fd = (f.residual(&v).unwrap() - &r0) / h;
+                let err = (fd - j[0].column(k)).norm();
+                assert!(
+                    err < 1e-5 * (1.0 + j[0].column(k).norm()),
+                    "direction {k}: {err}"
+                );
+            }
+        }
+    }
+}
