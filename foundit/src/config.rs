@@ -87,6 +87,23 @@ pub struct GraphConfig {
     /// default: on the demo (seed 0) it left the trajectory error unchanged (0.0651 m) for
     /// ~10 ms per submap.
     pub loop_refine_pair: bool,
+    /// Shape prior of projective submaps (`sl4_graph::rigidity`): every submap gets a weak factor
+    /// "this frame is metric up to a similarity" (`sl4_graph::ShapeResidual`, sigma
+    /// `shape_sigma_affine` on its 6 stretch/shear entries and `shape_sigma_projective`, 1/m, on
+    /// its 3 projective ones), and the first submap's anchor prior holds only its similarity part
+    /// (`sl4_graph::SimilarityPriorResidual`, `prior_sigma`), so the world's shape is set by all
+    /// submaps together instead of being the first submap's. 0 (either) = off: the anchor prior
+    /// fixes all 15 degrees of freedom of the first submap (VGGT-SLAM).
+    ///
+    /// Defaults 0.05 and 0.007 (about 3x the simulator GFM's distortion: affine entries 1 %,
+    /// projective 0.002). Measured on `foundit demo` seeds 0 / 1 / 2, off -> on: ATE 0.080 ->
+    /// 0.030, 0.045 -> 0.020, 0.072 -> 0.023 m; object strict recall 0.476 -> 0.587, 0.479 ->
+    /// 0.504, 0.417 -> 0.565, IoU 0.202 -> 0.256, 0.222 -> 0.247, 0.182 -> 0.260; rooms and paths
+    /// still >= 0.85 and 6/6. Seed 0 with 0.015 / 0.002: ATE 0.032, strict 0.579, paths 4/6; with
+    /// 0.15 / 0.02: ATE 0.029, strict 0.556.
+    pub shape_sigma_affine: f64,
+    /// See [`GraphConfig::shape_sigma_affine`].
+    pub shape_sigma_projective: f64,
 }
 
 /// Between-submap alignment on the shared overlap frame (VGGT-SLAM).
@@ -116,6 +133,8 @@ impl Default for GraphConfig {
             loops_per_submap: 2,
             alignment: AlignmentMethod::ScaleOnly,
             loop_refine_pair: false,
+            shape_sigma_affine: 0.05,
+            shape_sigma_projective: 0.007,
         }
     }
 }

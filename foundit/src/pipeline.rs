@@ -28,8 +28,8 @@ use places::{GroundPoint, PlacesLayer, Route, SubmapId, SubmapObservation};
 use regions::PlaceStat;
 use serde::{Deserialize, Serialize};
 use sl4_graph::{
-    BetweenFactor, FactorGraph, GaussianNoise, Key, LmParams, NoiseModel, Optimizer, PriorFactor,
-    SL4, Values,
+    AutoFactor, BetweenFactor, FactorGraph, GaussianNoise, Key, LmParams, NoiseModel, Optimizer,
+    PriorFactor, SL4, ShapeResidual, SimilarityPriorResidual, Values,
 };
 
 use crate::config::Config;
@@ -224,6 +224,24 @@ pub enum SavedFactor {
         sigma: f64,
         /// Huber threshold (whitened units) for loop closures; `None` = Gaussian.
         huber: Option<f64>,
+    },
+    /// Prior on the similarity part of one submap only (`sl4_graph::SimilarityPriorResidual`).
+    SimilarityPrior {
+        /// Submap.
+        submap: usize,
+        /// Prior value (row-major 4x4, det 1).
+        value: [f64; 16],
+        /// Isotropic sigma of the 7 similarity coordinates.
+        sigma: f64,
+    },
+    /// "This submap is metric up to a similarity" (`sl4_graph::ShapeResidual`).
+    Shape {
+        /// Submap.
+        submap: usize,
+        /// Sigma of the 6 stretch / shear entries.
+        sigma_affine: f64,
+        /// Sigma of the 3 projective entries (1 / m).
+        sigma_projective: f64,
     },
 }
 
@@ -1157,7 +1175,17 @@ impl Mapper {
         };
         let x0 = SL4::from_matrix(world_from_submap)?;
         self.values.insert(key(s), x0.clone());
-        let factor = if s == 0 || self.anchoring == Anchoring::Posed {
+        let g = &self.config.graph;
+        let shape = self.anchoring == Anchoring::Projective
+            && g.shape_sigma_affine > 0.0
+            && g.shape_sigma_projective > 0.0;
+        let factor = if s == 0 && shape {
+            SavedFactor::SimilarityPrior {
+                submap: s,
+                value: row_major(x0.matrix()),
+                sigma: g.prior_sigma,
+            }
+        } else if s == 0 || self.anchoring == Anchoring::Posed {
             SavedFactor::Prior {
                 submap: s,
                 value: row_major(x0.matrix()),
@@ -1177,6 +1205,15 @@ impl Mapper {
         self.submaps.push(SubmapRecord { world_from_submap });
         add_factor(&mut self.graph, &factor, self.submaps.len())?;
         self.factors.push(factor);
+        if shape {
+            let f = SavedFactor::Shape {
+                submap: s,
+                sigma_affine: self.config.graph.shape_sigma_affine,
+                sigma_projective: self.config.graph.shape_sigma_projective,
+            };
+            add_factor(&mut self.graph, &f, self.submaps.len())?;
+            self.factors.push(f);
+        }
         self.last_samples = Some(last);
         let changed = self.optimize()?;
         let t1 = Instant::now();
@@ -1703,6 +1740,41 @@ fn add_factor(graph: &mut FactorGraph, f: &SavedFactor, submaps: usize) -> Resul
                 key(*submap),
                 SL4::from_matrix(Matrix4::from_row_slice(value))?,
                 NoiseModel::gaussian(noise),
+            )?);
+        }
+        SavedFactor::SimilarityPrior {
+            submap,
+            value,
+            sigma,
+        } => {
+            if *submap >= submaps {
+                return Err(PipelineError::Input(format!(
+                    "prior on unknown submap {submap}"
+                )));
+            }
+            let prior = SL4::from_matrix(Matrix4::from_row_slice(value))?;
+            graph.add(AutoFactor::new(
+                &[key(*submap)],
+                SimilarityPriorResidual::new(&prior),
+                NoiseModel::gaussian(GaussianNoise::isotropic(7, *sigma)?),
+            )?);
+        }
+        SavedFactor::Shape {
+            submap,
+            sigma_affine,
+            sigma_projective,
+        } => {
+            if *submap >= submaps {
+                return Err(PipelineError::Input(format!(
+                    "shape factor on unknown submap {submap}"
+                )));
+            }
+            let mut sigmas = [*sigma_affine; 9];
+            sigmas[6..].fill(*sigma_projective);
+            graph.add(AutoFactor::new(
+                &[key(*submap)],
+                ShapeResidual,
+                NoiseModel::gaussian(GaussianNoise::diagonal(&sigmas)?),
             )?);
         }
         SavedFactor::Between {
