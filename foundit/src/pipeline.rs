@@ -10,8 +10,10 @@
 //!    (stride [`crate::config::SubmapConfig::point_stride`]) and maps them to the submap frame;
 //! 2. **geometric mapping**: the first submap is anchored gravity-aligned and metric (ground-plane
 //!    fit, known camera height); every later one gets a between factor to its predecessor from the
-//!    shared overlap frame (full 15-DoF homography from 3D-3D matches of the same pixels, DLT +
-//!    RANSAC, VGGT-SLAM 1.0), then the SL(4) graph is re-optimized (Levenberg-Marquardt);
+//!    shared overlap frame ([`crate::config::AlignmentMethod`]), and every submap a weak shape
+//!    prior ("metric up to a similarity", [`crate::config::GraphConfig::shape_sigma_affine`]) while
+//!    the anchor holds only the first submap's similarity part, so the world's shape is not the
+//!    first submap's distortion; then the SL(4) graph is re-optimized (Levenberg-Marquardt);
 //! 3. **object visual memory**: inserts the new keyframes (node = submap, `node_from_camera` = the
 //!    keyframe's projective pose) and moves every node whose transform changed;
 //! 4. **places**: integrates the submap's ground points and deforms earlier submaps' places.
