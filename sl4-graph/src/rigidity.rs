@@ -15,10 +15,14 @@
 //! distortion as its sigma) lets the shape of the world be set by all submaps together, so
 //! independent distortions average out instead of the first one being kept.
 
-use crate::factor::Residual;
+use crate::error::{Error, Result};
+use crate::factor::{Factor, Residual};
 use crate::lie::SL4;
 use crate::linalg::{Real, c};
-use nalgebra::{DVector, Matrix3, Matrix4};
+use crate::noise::NoiseModel;
+use crate::values::{Key, Values};
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix4, Vector3};
+use std::any::Any;
 
 /// Pairs `(i, j)`, `i <= j`, of the upper triangle of a symmetric 3x3 matrix.
 const UPPER: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
@@ -57,6 +61,85 @@ impl Residual<SL4> for ShapeResidual {
     }
     fn residual<T: Real>(&self, x: &[SL4<T>]) -> DVector<T> {
         Self::of(x[0].matrix())
+    }
+}
+
+/// [`ShapeResidual`] on one SL(4) variable as a [`Factor`] with its Jacobian in closed form
+/// (what a pose graph with a shape factor on every node evaluates at each iteration; the
+/// dual-number [`crate::AutoFactor`] of the same residual takes 15 passes). With
+/// `dX = X hat(e_k)` (both of the crate's charts, to first order), `A = X₃/w`, `C = AᵀA`,
+/// `τ = tr C`: `dA = (dX₃ − A dw)/w`, `dC = dAᵀA + AᵀdA`,
+/// `d(3C/τ) = 3 dC/τ − 3C tr(dC)/τ²` and `d(p/w) = (dp − (p/w) dw)/w`.
+pub struct ShapeFactor {
+    keys: [u64; 1],
+    noise: NoiseModel,
+}
+
+impl ShapeFactor {
+    /// A shape factor on `key`.
+    ///
+    /// # Errors
+    /// [`crate::Error::Dimension`] unless the noise has dimension 9.
+    pub fn new(key: Key<SL4>, noise: impl Into<NoiseModel>) -> Result<Self> {
+        let noise = noise.into();
+        if noise.gaussian.dim() != 9 {
+            return Err(Error::Dimension {
+                what: "shape factor noise",
+                expected: 9,
+                got: noise.gaussian.dim(),
+            });
+        }
+        Ok(Self {
+            keys: [key.id],
+            noise,
+        })
+    }
+}
+
+impl Factor for ShapeFactor {
+    fn keys(&self) -> &[u64] {
+        &self.keys
+    }
+    fn dim(&self) -> usize {
+        9
+    }
+    fn noise(&self) -> &NoiseModel {
+        &self.noise
+    }
+    fn residual(&self, values: &Values) -> Result<DVector<f64>> {
+        Ok(ShapeResidual::of(
+            values.get_id::<SL4>(self.keys[0])?.matrix(),
+        ))
+    }
+    fn linearize(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>)> {
+        let x = values.get_id::<SL4>(self.keys[0])?.matrix();
+        let w = x[(3, 3)];
+        let a: Matrix3<f64> = x.fixed_view::<3, 3>(0, 0) / w;
+        let cm = a.transpose() * a;
+        let tr = cm.trace();
+        let p = Vector3::new(x[(3, 0)], x[(3, 1)], x[(3, 2)]) / w;
+        let mut j = DMatrix::zeros(9, 15);
+        let mut e = [0.0f64; 15];
+        for k in 0..15 {
+            e.fill(0.0);
+            e[k] = 1.0;
+            let dx = x * SL4::hat4(&e);
+            let dw = dx[(3, 3)];
+            let da: Matrix3<f64> = (dx.fixed_view::<3, 3>(0, 0) - a * dw) / w;
+            let dc = da.transpose() * a + a.transpose() * da;
+            let dtr = dc.trace();
+            let dr = dc * (3.0 / tr) - cm * (3.0 * dtr / (tr * tr));
+            for (row, &(i, jj)) in UPPER.iter().enumerate() {
+                j[(row, k)] = dr[(i, jj)];
+            }
+            for m in 0..3 {
+                j[(6 + m, k)] = (dx[(3, m)] - p[m] * dw) / w;
+            }
+        }
+        Ok((ShapeResidual::of(x), vec![j]))
+    }
+    fn as_any(&self) -> &dyn Any {
+        self
     }
 }
 
@@ -240,7 +323,17 @@ mod tests {
             GaussianNoise::isotropic(7, 1.0).unwrap(),
         )
         .unwrap();
-        let factors: [&dyn Factor; 2] = [&shape, &sim];
+        let closed = ShapeFactor::new(key, GaussianNoise::isotropic(9, 1.0).unwrap()).unwrap();
+        let (ra, ja) = shape.linearize(&values).unwrap();
+        let (rc, jc) = closed.linearize(&values).unwrap();
+        assert!((ra - rc).norm() < 1e-14);
+        assert!(
+            (&ja[0] - &jc[0]).norm() < 1e-10 * (1.0 + ja[0].norm()),
+            "{}",
+            &ja[0] - &jc[0]
+        );
+        assert!(ShapeFactor::new(key, GaussianNoise::isotropic(8, 1.0).unwrap()).is_err());
+        let factors: [&dyn Factor; 3] = [&shape, &sim, &closed];
         for f in factors {
             let (r0, j) = f.linearize(&values).unwrap();
             let h = 1e-6;

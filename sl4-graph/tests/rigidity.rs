@@ -8,7 +8,7 @@
 use nalgebra::{DVector, Matrix3, Matrix4, Rotation3, Vector3};
 use sl4_graph::{
     AutoFactor, BetweenFactor, FactorGraph, GaussianNoise, Key, LmParams, NoiseModel, PriorFactor,
-    SL4, ShapeResidual, SimilarityPriorResidual, Values, optimize,
+    SL4, ShapeFactor, ShapeResidual, SimilarityPriorResidual, Values, optimize,
 };
 
 /// xorshift64* uniform in [0, 1) and a Box-Muller normal.
@@ -101,14 +101,7 @@ fn world_shape_error(shape_prior: bool, seed: u64) -> (f64, f64) {
         let mut sig = [0.05; 9];
         sig[6..].fill(0.007);
         for i in 0..n {
-            graph.add(
-                AutoFactor::new(
-                    &[key(i)],
-                    ShapeResidual,
-                    GaussianNoise::diagonal(&sig).unwrap(),
-                )
-                .unwrap(),
-            );
+            graph.add(ShapeFactor::new(key(i), GaussianNoise::diagonal(&sig).unwrap()).unwrap());
         }
     } else {
         graph.add(
