@@ -31,7 +31,7 @@ use regions::PlaceStat;
 use serde::{Deserialize, Serialize};
 use sl4_graph::{
     AutoFactor, BetweenFactor, FactorGraph, GaussianNoise, Key, LmParams, NoiseModel, Optimizer,
-    PriorFactor, SL4, ShapeResidual, SimilarityPriorResidual, Values,
+    PriorFactor, SL4, ShapeFactor, SimilarityPriorResidual, Values,
 };
 
 use crate::config::Config;
@@ -1279,12 +1279,7 @@ impl Mapper {
             ) => {}
             Err(e) => return Err(e.into()),
         }
-        let updates: Vec<(SubmapId, Matrix4<f64>)> = changed
-            .iter()
-            .filter(|&&j| j != s)
-            .map(|&j| (SubmapId(j as u64), self.submaps[j].world_from_submap))
-            .filter(|(id, _)| self.places.world_from_submap(*id).is_some())
-            .collect();
+        let updates = self.places_updates(changed.iter().copied().filter(|&j| j != s));
         if !updates.is_empty() {
             self.places.update_transforms(updates)?;
         }
@@ -1453,11 +1448,7 @@ impl Mapper {
             .collect();
         if !updates.is_empty() {
             self.memory.set_world_from_nodes(&updates)?;
-            let pu: Vec<(SubmapId, Matrix4<f64>)> = changed
-                .iter()
-                .map(|&j| (SubmapId(j as u64), self.submaps[j].world_from_submap))
-                .filter(|(id, _)| self.places.world_from_submap(*id).is_some())
-                .collect();
+            let pu = self.places_updates(changed.iter().copied());
             if !pu.is_empty() {
                 self.places.update_transforms(pu)?;
             }
@@ -1638,19 +1629,68 @@ impl Mapper {
         }
     }
 
-    /// Re-optimizes the graph; returns the submaps whose transform changed.
+    /// The new transforms of those `changed` submaps whose places would move by more than
+    /// [`PLACES_MOVE_M`] (largest tile-centre displacement; a submap without tiles always
+    /// counts): the places layer keeps its own transform of each submap, so a submap skipped now
+    /// is moved once its accumulated change is over the threshold. Each update re-prunes and
+    /// re-links around the submap's tiles; the shape prior moves every submap by a little at
+    /// each optimization, and those millimetres need no re-linking.
+    fn places_updates(
+        &self,
+        changed: impl Iterator<Item = usize>,
+    ) -> Vec<(SubmapId, Matrix4<f64>)> {
+        let mut out = Vec::new();
+        for j in changed {
+            let id = SubmapId(j as u64);
+            let Some(old) = self.places.world_from_submap(id) else {
+                continue;
+            };
+            let new = self.submaps[j].world_from_submap;
+            let moves = old.try_inverse().map(|inv| new * inv);
+            let far = match moves {
+                None => true,
+                Some(delta) => {
+                    let mut any = false;
+                    let mut far = false;
+                    for t in self.places.candidate_tiles().filter(|t| t.id.submap == id) {
+                        any = true;
+                        let c = t.frame.centre;
+                        if transform(&delta, &c).is_none_or(|p| (p - c).norm() > PLACES_MOVE_M) {
+                            far = true;
+                            break;
+                        }
+                    }
+                    far || !any
+                }
+            };
+            if far {
+                out.push((id, new));
+            }
+        }
+        out
+    }
+
+    /// Re-optimizes the graph; returns the submaps whose transform changed by more than
+    /// [`MOVE_TOLERANCE`] (relative Frobenius norm, about a millimetre); smaller moves are
+    /// discarded (the graph keeps the old value too, so the map file and the graph agree and a
+    /// resumed run continues from the same state). The shape prior nudges every submap a little
+    /// at each optimization (older submaps by 1e-6 to 1e-4, the last few by 1e-3 and more);
+    /// without the tolerance each nudge moved every keyframe node and deformed every submap's
+    /// places.
     fn optimize(&mut self) -> Result<Vec<usize>> {
         if self.anchoring == Anchoring::Posed {
             return Ok(Vec::new());
         }
-        let sol = self.optimizer.optimize(&self.graph, self.values.clone())?;
+        let mut sol = self.optimizer.optimize(&self.graph, self.values.clone())?;
         let mut changed = Vec::new();
         for (j, rec) in self.submaps.iter_mut().enumerate() {
             let m = *sol.values.get(key(j))?.matrix();
-            // Same projective transform up to the SL(4) normalization?
-            if (m - rec.world_from_submap).norm() > 1e-9 * (1.0 + m.norm()) {
+            if (m - rec.world_from_submap).norm() > MOVE_TOLERANCE * (1.0 + m.norm()) {
                 rec.world_from_submap = m;
                 changed.push(j);
+            } else {
+                sol.values
+                    .insert(key(j), SL4::from_matrix(rec.world_from_submap)?);
             }
         }
         self.values = sol.values;
@@ -1717,6 +1757,14 @@ impl Mapper {
     }
 }
 
+/// Relative change of a submap's transform below which an optimization's move is discarded
+/// (see `Mapper::optimize`).
+const MOVE_TOLERANCE: f64 = 1e-4;
+
+/// A submap's places follow an optimization once a tile centre would move by more than this
+/// (metres; see `Mapper::places_updates`).
+const PLACES_MOVE_M: f64 = 0.005;
+
 fn optimizer_for(config: &Config) -> Optimizer {
     Optimizer::new(LmParams {
         max_iterations: config.graph.max_iterations,
@@ -1773,9 +1821,8 @@ fn add_factor(graph: &mut FactorGraph, f: &SavedFactor, submaps: usize) -> Resul
             }
             let mut sigmas = [*sigma_affine; 9];
             sigmas[6..].fill(*sigma_projective);
-            graph.add(AutoFactor::new(
-                &[key(*submap)],
-                ShapeResidual,
+            graph.add(ShapeFactor::new(
+                key(*submap),
                 NoiseModel::gaussian(GaussianNoise::diagonal(&sigmas)?),
             )?);
         }
