@@ -63,7 +63,11 @@ pub struct CloudParams {
     /// noise (example `gt_world --noisy`, seed 0) the 1 cm washers got boxes 7 to 14 cm deep and
     /// the fit brings IoU 0.298 -> 0.365. Default false: in `foundit demo` (seed 0, pose error
     /// ATE 6.5 cm) the thinner boxes lose Clio's centroid containment, strict recall 0.468 ->
-    /// 0.357 and IoU 0.220 -> 0.213. Worth turning on once poses are good to a centimetre.
+    /// 0.357 and IoU 0.220 -> 0.213. Re-measured with the shape prior of `foundit` (ATE 2 to
+    /// 3 cm), seeds 0 / 1 / 2, off -> on: IoU 0.256 -> 0.285, 0.247 -> 0.277, 0.260 -> 0.312;
+    /// strict recall 0.587 -> 0.563, 0.504 -> 0.513, 0.565 -> 0.548; weak recall 0.833 -> 0.778,
+    /// 0.521 -> 0.530, 0.800 -> 0.722. Still off: the boxes fit better, and a few more centroids
+    /// fall outside them.
     pub plane_depth: bool,
 }
 
