@@ -1642,25 +1642,24 @@ impl Mapper {
         let mut out = Vec::new();
         for j in changed {
             let id = SubmapId(j as u64);
-            let Some(old) = self.places.world_from_submap(id) else {
+            let (Some(old), Some(mut tiles)) = (
+                self.places.world_from_submap(id),
+                self.places.submap_tile_frames(id),
+            ) else {
                 continue;
             };
             let new = self.submaps[j].world_from_submap;
-            let moves = old.try_inverse().map(|inv| new * inv);
-            let far = match moves {
+            let far = match old.try_inverse() {
                 None => true,
-                Some(delta) => {
-                    let mut any = false;
-                    let mut far = false;
-                    for t in self.places.candidate_tiles().filter(|t| t.id.submap == id) {
-                        any = true;
-                        let c = t.frame.centre;
-                        if transform(&delta, &c).is_none_or(|p| (p - c).norm() > PLACES_MOVE_M) {
-                            far = true;
-                            break;
-                        }
+                Some(inv) => {
+                    let delta = new * inv;
+                    let moved = |c: &Point3<f64>| {
+                        transform(&delta, c).is_none_or(|p| (p - c).norm() > PLACES_MOVE_M)
+                    };
+                    match tiles.next() {
+                        None => true,
+                        Some(first) => moved(&first.centre) || tiles.any(|t| moved(&t.centre)),
                     }
-                    far || !any
                 }
             };
             if far {
@@ -1689,8 +1688,9 @@ impl Mapper {
                 rec.world_from_submap = m;
                 changed.push(j);
             } else {
+                // keep the value the graph had (the one `rec` was taken from)
                 sol.values
-                    .insert(key(j), SL4::from_matrix(rec.world_from_submap)?);
+                    .insert(key(j), self.values.get::<SL4>(key(j))?.clone());
             }
         }
         self.values = sol.values;
@@ -1774,20 +1774,25 @@ fn optimizer_for(config: &Config) -> Optimizer {
 
 /// Adds a saved factor to the graph (checking its submap indices against `submaps`).
 fn add_factor(graph: &mut FactorGraph, f: &SavedFactor, submaps: usize) -> Result<()> {
+    // the one-submap factors name a submap that must exist
+    let on = |submap: usize, what: &str| {
+        if submap >= submaps {
+            return Err(PipelineError::Input(format!(
+                "{what} on unknown submap {submap}"
+            )));
+        }
+        Ok(key(submap))
+    };
     match f {
         SavedFactor::Prior {
             submap,
             value,
             sigma,
         } => {
-            if *submap >= submaps {
-                return Err(PipelineError::Input(format!(
-                    "prior on unknown submap {submap}"
-                )));
-            }
+            let k = on(*submap, "prior")?;
             let noise = GaussianNoise::isotropic(15, *sigma)?;
             graph.add(PriorFactor::new(
-                key(*submap),
+                k,
                 SL4::from_matrix(Matrix4::from_row_slice(value))?,
                 NoiseModel::gaussian(noise),
             )?);
@@ -1797,14 +1802,10 @@ fn add_factor(graph: &mut FactorGraph, f: &SavedFactor, submaps: usize) -> Resul
             value,
             sigma,
         } => {
-            if *submap >= submaps {
-                return Err(PipelineError::Input(format!(
-                    "prior on unknown submap {submap}"
-                )));
-            }
+            let k = on(*submap, "similarity prior")?;
             let prior = SL4::from_matrix(Matrix4::from_row_slice(value))?;
             graph.add(AutoFactor::new(
-                &[key(*submap)],
+                &[k],
                 SimilarityPriorResidual::new(&prior),
                 NoiseModel::gaussian(GaussianNoise::isotropic(7, *sigma)?),
             )?);
@@ -1814,15 +1815,11 @@ fn add_factor(graph: &mut FactorGraph, f: &SavedFactor, submaps: usize) -> Resul
             sigma_affine,
             sigma_projective,
         } => {
-            if *submap >= submaps {
-                return Err(PipelineError::Input(format!(
-                    "shape factor on unknown submap {submap}"
-                )));
-            }
+            let k = on(*submap, "shape factor")?;
             let mut sigmas = [*sigma_affine; 9];
             sigmas[6..].fill(*sigma_projective);
             graph.add(ShapeFactor::new(
-                key(*submap),
+                k,
                 NoiseModel::gaussian(GaussianNoise::diagonal(&sigmas)?),
             )?);
         }

@@ -406,6 +406,13 @@ impl PlacesLayer {
         self.order.get(&id).map(|&o| &self.submaps[o].plane)
     }
 
+    /// The world frames of one submap's candidate tiles (kept and pruned); `None` for an
+    /// unknown submap.
+    pub fn submap_tile_frames(&self, id: SubmapId) -> Option<impl Iterator<Item = &TileFrame>> {
+        let &o = self.order.get(&id)?;
+        Some(self.submaps[o].tiles.iter().map(|t| &t.world))
+    }
+
     /// Every candidate tile (kept and pruned) of every submap, in priority order.
     pub fn candidate_tiles(&self) -> impl Iterator<Item = CandidateTile<'_>> {
         self.submaps.iter().flat_map(|s| {
