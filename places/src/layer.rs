@@ -490,7 +490,7 @@ impl PlacesLayer {
         if self.params.cross_submap_blocking && blocked_box.is_some() {
             for (o, s) in self.submaps[..order].iter().enumerate() {
                 for (i, t) in s.tiles.iter().enumerate() {
-                    if t.node.is_some() && self.blocked_in(order, &t.world.centre) {
+                    if t.node.is_some() && self.blocked_near(order, &t.world) {
                         vetoed.push(pack(o, i));
                     }
                 }
@@ -562,7 +562,12 @@ impl PlacesLayer {
             for (o, s) in self.submaps.iter().enumerate() {
                 for (i, t) in s.tiles.iter().enumerate() {
                     let r = pack(o, i);
-                    if !moved.contains(&r) && boxes.iter().any(|b| b.contains(&t.world.centre)) {
+                    if !moved.contains(&r)
+                        && self
+                            .probes(&t.world)
+                            .iter()
+                            .any(|p| boxes.iter().any(|b| b.contains(p)))
+                    {
                         under.push(r);
                     }
                 }
@@ -612,15 +617,34 @@ impl PlacesLayer {
         self.keeps_by_overlap(t) && !self.blocked_elsewhere(t)
     }
 
-    /// Whether the centre of tile `t` lies over a blocked cell of a submap other than its own
-    /// ([`Params::cross_submap_blocking`]).
+    /// Whether the centre of tile `t`, or a point within [`Params::cross_submap_radius`] of it,
+    /// lies over a blocked cell of a submap other than its own ([`Params::cross_submap_blocking`]).
     fn blocked_elsewhere(&self, t: TileRef) -> bool {
         if !self.params.cross_submap_blocking {
             return false;
         }
         let own = unpack(t).0;
-        let c = self.tile(t).world.centre;
-        (0..self.submaps.len()).any(|o| o != own && self.blocked_in(o, &c))
+        let f = &self.tile(t).world;
+        (0..self.submaps.len()).any(|o| o != own && self.blocked_near(o, f))
+    }
+
+    /// The points a cross-submap blocking test probes for tile frame `f`: its centre and eight
+    /// points on the circle of radius [`Params::cross_submap_radius`] around it in its plane.
+    fn probes(&self, f: &TileFrame) -> Vec<Point3<f64>> {
+        let r = self.params.cross_submap_radius;
+        let mut out = vec![f.centre];
+        if r > 0.0 {
+            for k in 0..8 {
+                let a = f64::from(k) * std::f64::consts::FRAC_PI_4;
+                out.push(f.centre + r * (a.cos() * f.u.into_inner() + a.sin() * f.v.into_inner()));
+            }
+        }
+        out
+    }
+
+    /// Whether a probe of tile frame `f` ([`Self::probes`]) lies over a blocked cell of submap `o`.
+    fn blocked_near(&self, o: usize, f: &TileFrame) -> bool {
+        self.probes(f).iter().any(|p| self.blocked_in(o, p))
     }
 
     /// Whether the world point `p` lies over a blocked cell of submap `o`.

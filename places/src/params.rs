@@ -103,6 +103,15 @@ pub struct Params {
     /// the few-centimetre misregistration between submaps does not eat tiles along obstacle edges
     /// (a kept tile's centre is at least half a tile from its own submap's obstacle evidence).
     pub cross_submap_blocking: bool,
+    /// The cross-submap test probes the tile's centre and eight points at this distance from it
+    /// (metres, in the tile's plane): a view that sees a table top at a grazing angle records
+    /// only a few lines of cells of it, which can miss the centre of a tile under the top. 0.1 m,
+    /// well inside the quarter tile (plus a few centimetres of misregistration) that separates a
+    /// kept tile's centre from its own submap's obstacle edge. On the demo's apartment (seed 0,
+    /// within-submap pose refinement on) two of six room-to-room paths ran 0.28 m inside the
+    /// dining table's footprint through tiles of one submap whose centres no other submap's
+    /// evidence covered, while one had 19 blocked cells within 0.15 m; 0 probes the centre only.
+    pub cross_submap_radius: f64,
     /// Obstacle evidence at heights in `(wall_min_height, overhang_max]` above the floor is kept in
     /// a second raster per submap, of *walls* (and tall furniture: wardrobes, shelves, fridges),
     /// for [`crate::PlacesLayer::line_of_sight`]: the floor on the two sides of a bed, a table or
@@ -135,6 +144,7 @@ impl Default for Params {
             support_tolerance: 0.001,
             max_extent: 100.0,
             cross_submap_blocking: true,
+            cross_submap_radius: 0.1,
             wall_min_height: 1.2,
             plane: PlaneFitParams::default(),
         }
@@ -182,6 +192,18 @@ impl Params {
                 reason: format!(
                     "must be in [overhang_min, overhang_max), got {}",
                     self.wall_min_height
+                ),
+            });
+        }
+        if !(self.cross_submap_radius.is_finite()
+            && self.cross_submap_radius >= 0.0
+            && self.cross_submap_radius < 0.5 * self.tile_size)
+        {
+            return Err(PlacesError::InvalidParams {
+                name: "cross_submap_radius",
+                reason: format!(
+                    "must be in [0, tile_size / 2), got {}",
+                    self.cross_submap_radius
                 ),
             });
         }

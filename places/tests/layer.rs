@@ -517,6 +517,71 @@ fn floor_under_a_table_seen_from_another_submap_is_dropped() {
 }
 
 #[test]
+fn cross_submap_test_probes_around_the_tile_centre() {
+    // Submap 0 sees the whole floor, under the table [2, 3] x [1, 2] too, and none of its top.
+    // Submap 1 sees the floor around the table (not under it) and only a strip of the top, from
+    // y = 1 to its last row of points at y = e (a grazing view records a few lines of a top). A tile of submap 0 whose centre
+    // lies within `cross_submap_radius` (0.1 m, less the probes' spacing and a cell) of the strip is dropped; probing the centre alone
+    // keeps those beyond the strip's last cell. Cells are 3.1 cm.
+    let mut floor = Scene::default();
+    floor.floor((0.0, 6.0), (0.0, 4.0), 0.0, 0.05);
+    let a = cut(
+        &floor,
+        0,
+        (-100.0, 100.0),
+        (-100.0, 100.0),
+        Matrix4::identity(),
+    );
+    let centre_only = Params {
+        cross_submap_radius: 0.0,
+        ..Params::default()
+    };
+    let in_band = |layer: &PlacesLayer, lo: f64, hi: f64| -> Vec<Point3<f64>> {
+        layer
+            .places()
+            .filter(|p| {
+                p.id.submap == SubmapId(0)
+                    && (2.05..2.95).contains(&p.centre.x)
+                    && (lo..hi).contains(&p.centre.y)
+            })
+            .map(|p| p.centre)
+            .collect()
+    };
+    let mut caught_only_by_radius = 0;
+    for k in 0..50 {
+        let y1 = 1.15 + 0.01 * f64::from(k);
+        let mut top = floor.clone();
+        top.ground
+            .retain(|(p, _)| !((2.0..3.0).contains(&p.x) && (1.0..2.0).contains(&p.y)));
+        top.slab((2.0, 3.0), (1.0, y1), 0.75, 0.01);
+        let e = top.other.iter().map(|p| p.y).fold(f64::MIN, f64::max);
+        let b = cut(&top, 1, (1.0, 4.0), (0.0, 3.0), Matrix4::identity());
+        let layer = build(&Params::default(), &[a.clone(), b.clone()]);
+        // eight probes on the circle reach r cos(22.5 deg) = 0.092 m in every direction, less
+        // up to a raster cell (3.1 cm) where the strip's last cell ends
+        let near = in_band(&layer, 1.0, e + 0.055);
+        assert!(
+            near.is_empty(),
+            "e = {e}: places within 0.1 m of the strip: {near:?}"
+        );
+        assert!(
+            layer
+                .places()
+                .any(|p| (p.centre.x - 0.75).abs() < 0.5 && (p.centre.y - 3.0).abs() < 0.5),
+            "floor away from the table lost"
+        );
+        let plain = build(&centre_only, &[a.clone(), b]);
+        let over = in_band(&plain, 1.0, e);
+        assert!(over.is_empty(), "e = {e}: places over the strip: {over:?}");
+        if !in_band(&plain, e + 0.035, e + 0.055).is_empty() {
+            caught_only_by_radius += 1;
+        }
+    }
+    // negative control: for some strips the centre-only test kept a place the probes drop
+    assert!(caught_only_by_radius > 0);
+}
+
+#[test]
 fn line_of_sight_crosses_low_furniture_and_not_walls() {
     // A 6 x 4 m floor split by a 2.5 m wall at x = 2 and, right of it, by a 0.6 m high bar
     // (a bed across the room) over [3.5, 4.5] x [0, 4]; two submaps (the second moved and tilted,
