@@ -151,11 +151,13 @@ pub struct MappingConfig {
     /// first frame held fixed ([`crate::pipeline::refine_keyframe_poses`]). Projective maps only;
     /// a submap whose relative keyframe poses are not rigid is left as the GFM gave it.
     ///
-    /// Off by default. Measured on `foundit demo` seeds 0 / 1 / 2 (off -> on): ATE 0.0783 ->
-    /// 0.0653, 0.0500 -> 0.0555, 0.1017 -> 0.0756 m; within-submap keyframe error (RMS) about
-    /// 13 -> 6 mm and 4.6 -> 3.5 mrad; object strict recall 0.381 -> 0.333, 0.436 -> 0.427,
-    /// 0.313 -> 0.339 and IoU 0.194 -> 0.198, 0.208 -> 0.218, 0.150 -> 0.176; geometric mapping
-    /// +6 to +8 ms per submap (32.1 and 34.5 ms on seeds 0 and 2, over the 30 ms target).
+    /// On by default. Measured on `foundit demo` seeds 0 / 1 / 2 with the shape prior (off ->
+    /// on): ATE 0.030 -> 0.019, 0.020 -> 0.016, 0.023 -> 0.016 m; within-submap keyframe error
+    /// (RMS, seed 0) 13 -> 6 mm and 4.4 -> 3.4 mrad; object strict recall 0.587 -> 0.825, 0.504
+    /// -> 0.513, 0.565 -> 0.730 (the heart's 5 cm washers, a third of the objects, need about
+    /// 1 cm: Clio's containment test ignores the box rotation); about 5.5 ms per submap. Before
+    /// the shape prior the first submap's distortion dominated and it did not pay (ATE 0.078 ->
+    /// 0.065 m, strict recall 0.381 -> 0.333 on seed 0).
     pub refine_keyframes: bool,
     /// Block size (pixels) of the points the refinement aligns (each the mean of the block's
     /// pixels, sampled every [`MappingConfig::refine_pixel_step`]).
@@ -183,7 +185,7 @@ impl Default for MappingConfig {
     fn default() -> Self {
         Self {
             camera_height_m: 0.9,
-            refine_keyframes: false,
+            refine_keyframes: true,
             refine_block: 8,
             refine_pixel_step: 2,
             refine_source_step: 1,

@@ -370,6 +370,14 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         preds.push((q.clone(), pred));
     }
     let clio = clio_metrics(&gt, &preds)?;
+    // The ground truth and the (aligned) predictions, so `foundit eval clio` reproduces the figure.
+    sim::export::write_clio_tasks(&opts.out.join("objects_gt.yaml"), &gt_tasks)
+        .map_err(|e| PipelineError::Input(e.to_string()))?;
+    sim::export::write_atomic(
+        &opts.out.join("objects_pred.yaml"),
+        memory::metrics::write_clio_predictions(&preds).as_bytes(),
+    )
+    .map_err(|e| PipelineError::Input(e.to_string()))?;
     let mut absent_queries = BTreeMap::new();
     for q in ABSENT_CANDIDATES
         .iter()

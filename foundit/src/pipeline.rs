@@ -394,6 +394,8 @@ pub struct Mapper {
     writer_ms_seen: f64,
     /// What the within-submap refinement did to the last submap (not saved).
     last_refine: RefineReport,
+    /// Loop factors were added since the last optimization ([`Mapper::apply_loops`]).
+    loops_pending: bool,
     dim: usize,
     source: serde_json::Value,
     finished: bool,
@@ -694,6 +696,7 @@ impl Mapper {
             timings: Vec::new(),
             writer_ms_seen: 0.0,
             last_refine: RefineReport::default(),
+            loops_pending: false,
             dim,
             source: serde_json::Value::Null,
             finished: false,
@@ -850,6 +853,7 @@ impl Mapper {
             timings: file.timings,
             writer_ms_seen: 0.0,
             last_refine: RefineReport::default(),
+            loops_pending: false,
             dim: file.dim,
             source: file.source,
             finished: file.finished,
@@ -991,8 +995,8 @@ impl Mapper {
         }
     }
 
-    /// Adds loop-closure time to the last submap's timing (pair GFM run, verification and
-    /// re-optimization).
+    /// Adds loop-closure time to the last submap's timing (pair GFM run and verification; the
+    /// re-optimization is timed by [`Self::apply_loops`]).
     pub fn record_loop_ms(&mut self, gfm_ms: f64, geometric_ms: f64) {
         if let Some(t) = self.timings.last_mut() {
             t.gfm += gfm_ms;
@@ -1112,21 +1116,38 @@ impl Mapper {
                 self.keyframes.len() as u32 + (i - usize::from(input.shares_first)) as u32
             };
             let off = k.pixel_centre.offset();
+            // x_c = d (x_n, y_n, 1) with the normalized coordinates x_n = (u + off - c_x) / f_x;
+            // the submap point is dehom(M [x_c; 1]) = dehom(d (M_0 x_n + M_1 y_n + M_2) + M_3)
+            // for the columns M_j of `submap_from_camera`: per row the y_n part is shared.
+            let m = &kf.submap_from_camera;
+            let (m0, m1, m2, m3) = (
+                m.column(0).into_owned(),
+                m.column(1).into_owned(),
+                m.column(2).into_owned(),
+                m.column(3).into_owned(),
+            );
+            let xn: Vec<f64> = (0..w)
+                .step_by(stride)
+                .map(|u| (u as f64 + off - k.cx) / k.fx)
+                .collect();
             for v in (0..h).step_by(stride) {
-                for u in (0..w).step_by(stride) {
+                let yn = (v as f64 + off - k.cy) / k.fy;
+                let row_ray = m1 * yn + m2;
+                for (&xn, u) in xn.iter().zip((0..w).step_by(stride)) {
                     let idx = v * w + u;
                     let d = f64::from(kf.depth[idx]);
                     if !(d.is_finite() && d > 0.0) {
                         continue;
                     }
-                    let xc = Point3::new(
-                        (u as f64 + off - k.cx) / k.fx * d,
-                        (v as f64 + off - k.cy) / k.fy * d,
-                        d,
-                    );
-                    let Some(x) = transform(&kf.submap_from_camera, &xc) else {
+                    let xc = Point3::new(xn * d, yn * d, d);
+                    let hx = (m0 * xn + row_ray) * d + m3;
+                    if hx.w.is_nan() || hx.w.abs() <= 1e-12 {
                         continue;
-                    };
+                    }
+                    let x = Point3::new(hx.x / hx.w, hx.y / hx.w, hx.z / hx.w);
+                    if !(x.x.is_finite() && x.y.is_finite() && x.z.is_finite()) {
+                        continue;
+                    }
                     // Every finite pixel of the overlap frames takes part in the scale estimate
                     // (its fall-backs use the unconfident ones); only confident pixels make points.
                     // (pixels come in increasing index order: the maps are bulk-built below)
@@ -1350,8 +1371,9 @@ impl Mapper {
     }
 
     /// Verifies a loop candidate with the geometry model's output for the pair `[new, old]` (both
-    /// frames in one pair frame `L`) and, if it holds, adds a robust between factor and
-    /// re-optimizes (memory nodes and places follow). Returns the accepted closure, or `None`.
+    /// frames in one pair frame `L`) and, if it holds, adds a robust between factor; the graph is
+    /// re-optimized (memory nodes and places follow) by [`Self::apply_loops`], once for all the
+    /// closures of a submap. Returns the accepted closure, or `None`.
     ///
     /// For each frame `f` the pair run and the frame's own submap see the same pixels: the scale
     /// between them is the median ratio of camera-point norms (VGGT-SLAM 2.0's overlap alignment),
@@ -1441,18 +1463,7 @@ impl Mapper {
         };
         add_factor(&mut self.graph, &factor, self.submaps.len())?;
         self.factors.push(factor);
-        let changed = self.optimize()?;
-        let updates: Vec<(u64, Matrix4<f64>)> = changed
-            .iter()
-            .map(|&j| (j as u64, self.submaps[j].world_from_submap))
-            .collect();
-        if !updates.is_empty() {
-            self.memory.set_world_from_nodes(&updates)?;
-            let pu = self.places_updates(changed.iter().copied());
-            if !pu.is_empty() {
-                self.places.update_transforms(pu)?;
-            }
-        }
+        self.loops_pending = true;
         let closure = LoopClosure {
             old_submap: cand.old.submap,
             new_submap: cand.new.submap,
@@ -1463,6 +1474,43 @@ impl Mapper {
         };
         self.loops.push(closure.clone());
         Ok(Some(closure))
+    }
+
+    /// Re-optimizes after the loop closures added since the last call ([`Self::add_loop`]) and
+    /// moves the memory nodes and places of every submap that moved; a no-op when none was added.
+    /// One optimization for all of a submap's closures: each closure's own would move the same
+    /// submaps again. The time goes to the last submap's timing, split like a submap's: the
+    /// optimization under geometric mapping, the node moves under object memory, the place
+    /// deformation under places and regions.
+    pub fn apply_loops(&mut self) -> Result<()> {
+        if !self.loops_pending {
+            return Ok(());
+        }
+        self.loops_pending = false;
+        let t0 = Instant::now();
+        let changed = self.optimize()?;
+        let t1 = Instant::now();
+        let updates: Vec<(u64, Matrix4<f64>)> = changed
+            .iter()
+            .map(|&j| (j as u64, self.submaps[j].world_from_submap))
+            .collect();
+        if !updates.is_empty() {
+            self.memory.set_world_from_nodes(&updates)?;
+        }
+        let t2 = Instant::now();
+        if !updates.is_empty() {
+            let pu = self.places_updates(changed.iter().copied());
+            if !pu.is_empty() {
+                self.places.update_transforms(pu)?;
+            }
+        }
+        let t3 = Instant::now();
+        if let Some(t) = self.timings.last_mut() {
+            t.geometric_mapping += (t1 - t0).as_secs_f64() * 1e3;
+            t.object_memory += (t2 - t1).as_secs_f64() * 1e3;
+            t.places_regions += (t3 - t2).as_secs_f64() * 1e3;
+        }
+        Ok(())
     }
 
     /// `H_{S_f <- L}` for keyframe `k` (see [`Self::add_loop`]), from its stored depth.
@@ -1762,8 +1810,11 @@ impl Mapper {
 const MOVE_TOLERANCE: f64 = 1e-4;
 
 /// A submap's places follow an optimization once a tile centre would move by more than this
-/// (metres; see `Mapper::places_updates`).
-const PLACES_MOVE_M: f64 = 0.005;
+/// (metres; see `Mapper::places_updates`; skipped moves accumulate, so a place is never more than
+/// this behind its submap). 2 cm, 4 % of a 0.5 m tile and about the trajectory error: on the
+/// demo's apartment (seed 0, every frame) 5 mm re-linked 1.7 submaps' places per submap and 9.2
+/// per loop optimization (places 12.4 ms per submap), 2 cm 0.23 and 3.8 (9.6 ms).
+const PLACES_MOVE_M: f64 = 0.02;
 
 fn optimizer_for(config: &Config) -> Optimizer {
     Optimizer::new(LmParams {

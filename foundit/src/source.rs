@@ -443,6 +443,7 @@ fn close_loops(
         }
         mapper.record_loop_ms(gfm_ms, t.elapsed().as_secs_f64() * 1e3);
     }
+    mapper.apply_loops()?;
     Ok(added)
 }
 
