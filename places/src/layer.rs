@@ -54,7 +54,12 @@ pub(crate) struct WorldBox {
 
 impl WorldBox {
     fn contains(&self, p: &Point3<f64>) -> bool {
-        (0..3).all(|k| p[k] >= self.lo[k] && p[k] <= self.hi[k])
+        self.within(p, 0.0)
+    }
+
+    /// Whether `p` lies within `margin` of the box along every axis.
+    fn within(&self, p: &Point3<f64>, margin: f64) -> bool {
+        (0..3).all(|k| p[k] >= self.lo[k] - margin && p[k] <= self.hi[k] + margin)
     }
 }
 
@@ -625,7 +630,8 @@ impl PlacesLayer {
         }
         let own = unpack(t).0;
         let f = &self.tile(t).world;
-        (0..self.submaps.len()).any(|o| o != own && self.blocked_near(o, f))
+        let probes = self.probes(f);
+        (0..self.submaps.len()).any(|o| o != own && self.blocked_at_any(o, &probes))
     }
 
     /// The points a cross-submap blocking test probes for tile frame `f`: its centre and eight
@@ -644,7 +650,18 @@ impl PlacesLayer {
 
     /// Whether a probe of tile frame `f` ([`Self::probes`]) lies over a blocked cell of submap `o`.
     fn blocked_near(&self, o: usize, f: &TileFrame) -> bool {
-        self.probes(f).iter().any(|p| self.blocked_in(o, p))
+        self.blocked_at_any(o, &self.probes(f))
+    }
+
+    /// Whether one of `probes` (a centre first, the rest within the cross-submap radius of it)
+    /// lies over a blocked cell of submap `o`; the submap's evidence box is tested once, on the
+    /// centre with the radius as margin.
+    fn blocked_at_any(&self, o: usize, probes: &[Point3<f64>]) -> bool {
+        let r = self.params.cross_submap_radius;
+        match (probes.first(), self.submaps[o].blocked_box) {
+            (Some(c), Some(b)) if b.within(c, r) => probes.iter().any(|p| self.blocked_in(o, p)),
+            _ => false,
+        }
     }
 
     /// Whether the world point `p` lies over a blocked cell of submap `o`.
