@@ -64,6 +64,20 @@ fn revisits_are_closed_and_reduce_trajectory_error() {
         ate_closed < ate_open,
         "loop closures must reduce the error: {ate_closed} vs {ate_open}"
     );
+    // The memory follows the optimized graph after the closures (their one re-optimization per
+    // submap, `Mapper::apply_loops`, moves the memory nodes): every keyframe's world pose in the
+    // store equals the one the submaps give.
+    let store = closed.memory().store();
+    for k in closed.keyframes() {
+        let a = store.world_from_camera(k.memory_id).unwrap();
+        let b = closed.world_from_camera(k);
+        assert!(
+            (a - b).norm() <= 1e-9 * (1.0 + b.norm()),
+            "keyframe {} of submap {}: memory {a} vs graph {b}",
+            k.memory_id,
+            k.submap
+        );
+    }
     // the map (factors, loops) survives a reopen
     let again = Mapper::open(closed.root()).unwrap();
     assert_eq!(again.loop_closures().len(), loops.len());
