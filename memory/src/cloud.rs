@@ -67,7 +67,9 @@ pub struct CloudParams {
     /// 3 cm), seeds 0 / 1 / 2, off -> on: IoU 0.256 -> 0.285, 0.247 -> 0.277, 0.260 -> 0.312;
     /// strict recall 0.587 -> 0.563, 0.504 -> 0.513, 0.565 -> 0.548; weak recall 0.833 -> 0.778,
     /// 0.521 -> 0.530, 0.800 -> 0.722. Still off: the boxes fit better, and a few more centroids
-    /// fall outside them.
+    /// fall outside them. Again with `foundit`'s within-submap pose refinement (ATE 1.6 to
+    /// 1.9 cm), seeds 0 / 1 / 2, off -> on: IoU 0.261 -> 0.312, 0.252 -> 0.283, 0.276 -> 0.329;
+    /// strict recall 0.825 -> 0.778, 0.513 -> 0.513, 0.730 -> 0.687: the same trade.
     pub plane_depth: bool,
 }
 
