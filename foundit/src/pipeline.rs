@@ -1300,10 +1300,7 @@ impl Mapper {
             ) => {}
             Err(e) => return Err(e.into()),
         }
-        let updates = self.places_updates(changed.iter().copied().filter(|&j| j != s));
-        if !updates.is_empty() {
-            self.places.update_transforms(updates)?;
-        }
+        self.move_places(changed.iter().copied().filter(|&j| j != s))?;
         let t3 = Instant::now();
         let timing = SubmapTiming {
             gfm: gfm_ms,
@@ -1498,12 +1495,7 @@ impl Mapper {
             self.memory.set_world_from_nodes(&updates)?;
         }
         let t2 = Instant::now();
-        if !updates.is_empty() {
-            let pu = self.places_updates(changed.iter().copied());
-            if !pu.is_empty() {
-                self.places.update_transforms(pu)?;
-            }
-        }
+        self.move_places(changed.iter().copied())?;
         let t3 = Instant::now();
         if let Some(t) = self.timings.last_mut() {
             t.geometric_mapping += (t1 - t0).as_secs_f64() * 1e3;
@@ -1690,7 +1682,7 @@ impl Mapper {
         let mut out = Vec::new();
         for j in changed {
             let id = SubmapId(j as u64);
-            let (Some(old), Some(mut tiles)) = (
+            let (Some(old), Some(tiles)) = (
                 self.places.world_from_submap(id),
                 self.places.submap_tile_frames(id),
             ) else {
@@ -1704,10 +1696,8 @@ impl Mapper {
                     let moved = |c: &Point3<f64>| {
                         transform(&delta, c).is_none_or(|p| (p - c).norm() > PLACES_MOVE_M)
                     };
-                    match tiles.next() {
-                        None => true,
-                        Some(first) => moved(&first.centre) || tiles.any(|t| moved(&t.centre)),
-                    }
+                    let mut tiles = tiles.peekable();
+                    tiles.peek().is_none() || tiles.any(|t| moved(&t.centre))
                 }
             };
             if far {
@@ -1715,6 +1705,15 @@ impl Mapper {
             }
         }
         out
+    }
+
+    /// Moves the places of those `changed` submaps that [`Self::places_updates`] selects.
+    fn move_places(&mut self, changed: impl Iterator<Item = usize>) -> Result<()> {
+        let updates = self.places_updates(changed);
+        if !updates.is_empty() {
+            self.places.update_transforms(updates)?;
+        }
+        Ok(())
     }
 
     /// Re-optimizes the graph; returns the submaps whose transform changed by more than

@@ -562,16 +562,15 @@ impl PlacesLayer {
             }
         }
         let mut under = Vec::new();
+        // a tile is re-checked when its probe disc (within the radius of its centre) meets a box
+        let radius = self.params.cross_submap_radius;
         if self.params.cross_submap_blocking && !boxes.is_empty() {
             let moved: BTreeSet<TileRef> = changed.iter().copied().collect();
             for (o, s) in self.submaps.iter().enumerate() {
                 for (i, t) in s.tiles.iter().enumerate() {
                     let r = pack(o, i);
                     if !moved.contains(&r)
-                        && self
-                            .probes(&t.world)
-                            .iter()
-                            .any(|p| boxes.iter().any(|b| b.contains(p)))
+                        && boxes.iter().any(|b| b.within(&t.world.centre, radius))
                     {
                         under.push(r);
                     }
@@ -630,8 +629,7 @@ impl PlacesLayer {
         }
         let own = unpack(t).0;
         let f = &self.tile(t).world;
-        let probes = self.probes(f);
-        (0..self.submaps.len()).any(|o| o != own && self.blocked_at_any(o, &probes))
+        (0..self.submaps.len()).any(|o| o != own && self.blocked_near(o, f))
     }
 
     /// The points a cross-submap blocking test probes for tile frame `f`: its centre and eight
@@ -649,19 +647,14 @@ impl PlacesLayer {
     }
 
     /// Whether a probe of tile frame `f` ([`Self::probes`]) lies over a blocked cell of submap `o`.
+    /// The probes lie within the radius of the centre along every axis, so a submap whose evidence
+    /// box misses the centre by more than that is passed over without them.
     fn blocked_near(&self, o: usize, f: &TileFrame) -> bool {
-        self.blocked_at_any(o, &self.probes(f))
-    }
-
-    /// Whether one of `probes` (a centre first, the rest within the cross-submap radius of it)
-    /// lies over a blocked cell of submap `o`; the submap's evidence box is tested once, on the
-    /// centre with the radius as margin.
-    fn blocked_at_any(&self, o: usize, probes: &[Point3<f64>]) -> bool {
         let r = self.params.cross_submap_radius;
-        match (probes.first(), self.submaps[o].blocked_box) {
-            (Some(c), Some(b)) if b.within(c, r) => probes.iter().any(|p| self.blocked_in(o, p)),
-            _ => false,
-        }
+        self.submaps[o]
+            .blocked_box
+            .is_some_and(|b| b.within(&f.centre, r))
+            && self.probes(f).iter().any(|p| self.blocked_in(o, p))
     }
 
     /// Whether the world point `p` lies over a blocked cell of submap `o`.
