@@ -97,11 +97,10 @@ pub struct GraphConfig {
     ///
     /// Defaults 0.05 and 0.007 (about 3x the simulator GFM's distortion: affine entries 1 %,
     /// projective 0.002). Measured on `foundit demo` seeds 0 / 1 / 2 (keyframe refinement then
-    /// off), off -> on: ATE 0.080 ->
-    /// 0.030, 0.045 -> 0.020, 0.072 -> 0.023 m; object strict recall 0.476 -> 0.587, 0.479 ->
-    /// 0.504, 0.417 -> 0.565, IoU 0.202 -> 0.256, 0.222 -> 0.247, 0.182 -> 0.260; rooms and paths
-    /// still >= 0.85 and 6/6. Seed 0 with 0.015 / 0.002: ATE 0.032, strict 0.579, paths 4/6; with
-    /// 0.15 / 0.02: ATE 0.029, strict 0.556.
+    /// off), off -> on: ATE 0.080 -> 0.030, 0.045 -> 0.020, 0.072 -> 0.023 m; object strict
+    /// recall 0.476 -> 0.587, 0.479 -> 0.504, 0.417 -> 0.565, IoU 0.202 -> 0.256, 0.222 -> 0.247,
+    /// 0.182 -> 0.260; rooms and paths still >= 0.85 and 6/6. Seed 0 with 0.015 / 0.002: ATE
+    /// 0.032, strict 0.579, paths 4/6; with 0.15 / 0.02: ATE 0.029, strict 0.556.
     pub shape_sigma_affine: f64,
     /// See [`GraphConfig::shape_sigma_affine`].
     pub shape_sigma_projective: f64,
