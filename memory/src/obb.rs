@@ -344,6 +344,45 @@ impl OrientedBox {
         .canonical()
     }
 
+    /// The box with each interval shrunk by the share of the points' spread that noise of
+    /// covariance `noise` (world frame) explains. Along box axis `a` the projections
+    /// `l_i = a . p_i` have mean `m` and variance `V`, the noise variance is `N = a^T noise a`, and
+    /// the interval `[lo, hi]` becomes `[m + r (lo - m), m + r (hi - m)]` with
+    /// `r = sqrt(max(0, 1 - N / V))`: a spread the noise explains entirely collapses to the mean
+    /// (which averages the noise out), one much larger than the noise stays (`r ~ 1`). For
+    /// points uniform on `[-w/2, w/2]` plus Gaussian noise of variance `N`, `V = w^2 / 12 + N`, so
+    /// `r` is the ratio of the noise-free to the observed standard deviation. Unchanged for an
+    /// empty cloud or a non-finite `noise`.
+    pub fn shrink_by_noise(&self, points: &[Point3<f64>], noise: &Matrix3<f64>) -> Self {
+        if points.is_empty() || !noise.iter().all(|x| x.is_finite()) {
+            return *self;
+        }
+        let n = points.len() as f64;
+        let mut out = *self;
+        for k in 0..3 {
+            let a = self.rotation.column(k).into_owned();
+            let c = a.dot(&self.center.coords);
+            let (mut s, mut ss) = (0.0f64, 0.0f64);
+            for p in points {
+                let l = a.dot(&p.coords) - c;
+                s += l;
+                ss += l * l;
+            }
+            let m = s / n;
+            let v = (ss / n - m * m).max(0.0);
+            let nv = (a.transpose() * noise * a)[0].max(0.0);
+            if !(v > 0.0 && nv > 0.0) {
+                continue;
+            }
+            let r = (1.0 - nv / v).max(0.0).sqrt();
+            let (lo, hi) = (-0.5 * self.extents[k], 0.5 * self.extents[k]);
+            let (lo, hi) = (m + r * (lo - m), m + r * (hi - m));
+            out.center += a * (0.5 * (lo + hi));
+            out.extents[k] = hi - lo;
+        }
+        out
+    }
+
     /// Applies a world-to-world transform given as a point map to the box's corners and refits a
     /// box to them (exact for rigid motions; a tight approximation under Sim(3)/SL(4)).
     pub fn refit_from_corners(

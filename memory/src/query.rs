@@ -3,7 +3,7 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use nalgebra::{Matrix4, Point3, Vector3};
+use nalgebra::{Matrix3, Matrix4, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::cloud::{CloudParams, backproject_mask, transform_point};
@@ -49,6 +49,28 @@ pub struct QueryConfig {
     /// on the sim's apartment 0.02 about the centre gave the washers IoU 0.32, 0.01 behind the
     /// surface 0.59.
     pub min_extent_m: f64,
+    /// Relative standard deviation `sigma` of the depth, independent from pixel to pixel (the
+    /// sim's GFM oracle: `depth = d (1 + sigma z)`, `z ~ N(0, 1)`, `sigma` = 0.01). Such noise
+    /// moves a point along its camera ray by `sigma |p - c|` (`c` the camera centre), so it
+    /// spreads the points of a surface seen from the front over `+- 3 sigma |p - c|` along the
+    /// view: the sim's 1 cm washers got boxes 11 to 14 cm deep. With `sigma > 0` each box
+    /// interval is shrunk by the share of its variance that the noise explains: along box axis
+    /// `a` with the points' projections `l_i = a . p_i` (mean `m`, variance `V`) and the noise
+    /// variance `N = sigma^2 mean_i (a . (p_i - c_i))^2`, the interval `[lo, hi]` becomes
+    /// `[m + r (lo - m), m + r (hi - m)]`, `r = sqrt(max(0, 1 - N / V))` (an axis much longer than
+    /// the noise keeps `r ~ 1`); [`Self::min_extent_m`] applies after. Depth whose error is
+    /// smooth across the image (a learned model's usual error) does not spread a surface: leave
+    /// it 0 there (0 disables the correction).
+    ///
+    /// Default 0. Measured on the sim's apartment with 0.01 (the GFM oracle's noise): with
+    /// ground-truth poses (example `gt_world --noisy`, seed 0) IoU 0.308 -> 0.375, strict recall
+    /// 0.881 -> 0.865, the washers' IoU 0.08 -> 0.29; in `foundit demo`, seeds 0 / 1 / 2, IoU
+    /// 0.261 -> 0.313, 0.252 -> 0.255, 0.276 -> 0.295 and strict recall 0.825 -> 0.802, 0.513 ->
+    /// 0.504, 0.730 -> 0.696. The thin parts gain (washers' IoU 0.05 -> 0.21 on seed 0, towel,
+    /// mirror, heart); small objects seen from one side lose (the kettle, a monitor, mugs, a
+    /// bottle): the noise had grown their one-sided boxes towards their hidden depth, and the
+    /// shrunk ones no longer contain the centre.
+    pub depth_noise: f64,
     /// World up (z-up, DESIGN.md "Conventions"), a candidate vertical for [`BoxFit::MinVolume`].
     pub up: Vector3<f64>,
     /// Without mask evidence (see [`Self::fuse_min_votes`]), a detection and an instance are the
@@ -129,6 +151,7 @@ impl Default for QueryConfig {
             cloud: CloudParams::default(),
             box_fit: BoxFit::MinVolume,
             min_extent_m: 0.01,
+            depth_noise: 0.0,
             up: Vector3::z(),
             fuse_overlap: 0.25,
             fuse_min_votes: 8,
@@ -928,7 +951,14 @@ impl ObjectMemory {
                     truncated: touches_border(&m.mask),
                 };
                 let camera_centre = this_view.map(|v| v.0);
-                let Some(bbox) = fit_box(&cloud.world, cfg, camera_centre.as_slice()) else {
+                let rays = camera_centre.map(|c| {
+                    let mut r = RayMoment::new();
+                    r.add(&cloud.world, &c);
+                    r
+                });
+                let Some(bbox) =
+                    fit_box(&cloud.world, cfg, camera_centre.as_slice(), rays.as_ref())
+                else {
                     continue;
                 };
                 let det = ObjectInstance {
@@ -1101,7 +1131,39 @@ impl MaskEvidence<'_> {
     }
 }
 
-/// [`OrientedBox::fit`] by `cfg.box_fit`, each extent then raised to at least
+/// Second moment `sum_i (p_i - c_i)(p_i - c_i)^T` of the points' offsets from the camera centres
+/// that saw them, and their count: `sigma^2` times its mean is the covariance that relative depth
+/// noise `sigma` gives the points ([`QueryConfig::depth_noise`]).
+#[derive(Debug, Clone, Copy)]
+struct RayMoment {
+    sum: Matrix3<f64>,
+    count: usize,
+}
+
+impl RayMoment {
+    fn new() -> Self {
+        Self {
+            sum: Matrix3::zeros(),
+            count: 0,
+        }
+    }
+
+    fn add(&mut self, points: &[Point3<f64>], centre: &Point3<f64>) {
+        for p in points {
+            let d = p - centre;
+            self.sum += d * d.transpose();
+        }
+        self.count += points.len();
+    }
+
+    fn mean(&self) -> Option<Matrix3<f64>> {
+        (self.count > 0).then(|| self.sum / self.count as f64)
+    }
+}
+
+/// [`OrientedBox::fit`] by `cfg.box_fit`, shrunk by the depth noise when
+/// [`QueryConfig::depth_noise`] is set ([`OrientedBox::shrink_by_noise`] with the noise covariance
+/// `sigma^2` times the mean of `rays`), each extent then raised to at least
 /// [`QueryConfig::min_extent_m`]. The points sample surfaces the cameras saw, so an extent that
 /// is too thin grows away from the cameras: along box axis `a` with the mean unit direction `v`
 /// from the camera centres to the box centre, the face nearest the cameras stays and the far one
@@ -1111,8 +1173,14 @@ fn fit_box(
     points: &[Point3<f64>],
     cfg: &QueryConfig,
     cameras: &[Point3<f64>],
+    rays: Option<&RayMoment>,
 ) -> Option<OrientedBox> {
     let mut b = OrientedBox::fit(points, cfg.box_fit, &cfg.up)?;
+    if cfg.depth_noise > 0.0
+        && let Some(m) = rays.and_then(RayMoment::mean)
+    {
+        b = b.shrink_by_noise(points, &(m * cfg.depth_noise.powi(2)));
+    }
     let m = cfg.min_extent_m.max(0.0);
     let view = cameras
         .iter()
@@ -1144,23 +1212,23 @@ fn build_instance(
     cfg: &QueryConfig,
 ) -> Result<ObjectInstance> {
     let mut points = Vec::new();
+    let mut cameras = Vec::with_capacity(observations.len());
+    let mut rays = RayMoment::new();
     for o in &observations {
         let m = store.world_from_camera(o.keyframe)?;
+        let start = points.len();
         points.extend(
             o.camera_points
                 .iter()
                 .filter_map(|p| transform_point(&m, p)),
         );
+        if let Some(c) = transform_point(&m, &Point3::origin()) {
+            rays.add(&points[start..], &c);
+            cameras.push(c);
+        }
     }
     let points = subsample(points, cfg.max_instance_points);
-    let mut cameras = Vec::with_capacity(observations.len());
-    for o in &observations {
-        cameras.extend(transform_point(
-            &store.world_from_camera(o.keyframe)?,
-            &Point3::origin(),
-        ));
-    }
-    let bbox = fit_box(&points, cfg, &cameras).ok_or(MemoryError::Invalid {
+    let bbox = fit_box(&points, cfg, &cameras, Some(&rays)).ok_or(MemoryError::Invalid {
         what: "object instance",
         message: "no finite points after re-transform".into(),
     })?;

@@ -277,3 +277,116 @@ fn l_shaped_views_get_face_aligned_boxes() {
     let (_, area) = min_area_rectangle(&hull);
     assert!((area - 0.6).abs() < 1e-9);
 }
+
+/// Standard normal sample (Box-Muller).
+fn normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u: f64 = rng.random_range(f64::EPSILON..1.0);
+    let v: f64 = rng.random_range(0.0..1.0);
+    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+}
+
+/// Points uniform in `truth`, each moved along its ray from `camera` by relative depth noise
+/// `sigma` (the sim GFM's noise model), with the covariance that noise gives them.
+fn noisy_box_cloud(
+    truth: &OrientedBox,
+    camera: &Point3<f64>,
+    sigma: f64,
+    n: usize,
+    rng: &mut ChaCha8Rng,
+) -> (Vec<Point3<f64>>, nalgebra::Matrix3<f64>) {
+    let mut pts = Vec::with_capacity(n);
+    let mut moment = nalgebra::Matrix3::zeros();
+    for _ in 0..n {
+        let l = Vector3::new(
+            rng.random_range(-0.5..0.5),
+            rng.random_range(-0.5..0.5),
+            rng.random_range(-0.5..0.5),
+        );
+        let p = truth.center + truth.rotation * l.component_mul(&truth.extents);
+        let q = camera + (p - camera) * (1.0 + sigma * normal(rng));
+        moment += (q - camera) * (q - camera).transpose();
+        pts.push(q);
+    }
+    (pts, moment * (sigma * sigma / n as f64))
+}
+
+/// A 5.4 x 1 x 5.4 cm washer 2 m in front of the camera, its thin side along the view, under 1 %
+/// depth noise (2 cm along the ray), 300 points: the fitted box is more than 9 cm deep on each of
+/// 20 draws. Shrunk by the noise it is at most 6 cm deep on each and 3 cm at the median (the
+/// spread left is the sampling error of the variance, `N sqrt(2 / n)`, which is of the order of
+/// the washer's own `w^2 / 12`), its face within 3 % of 5.4 cm and its centre within 3 mm of the
+/// truth. A 1 m cube under the same noise keeps its extents within 1 %, and zero noise leaves a
+/// box as it was.
+#[test]
+fn shrinking_by_the_depth_noise_recovers_a_thin_part() {
+    let camera = Point3::new(0.0, 0.0, 0.9);
+    let washer = OrientedBox {
+        center: Point3::new(0.1, 2.0, 0.9),
+        rotation: nalgebra::Matrix3::identity(),
+        extents: Vector3::new(0.054, 0.01, 0.054),
+    };
+    // the noise lies along the view (about world y): the thin axis is the one nearest y
+    let thin = |b: &OrientedBox| {
+        (0..3)
+            .max_by(|&a, &c| {
+                let da = b.rotation.column(a).y.abs();
+                let dc = b.rotation.column(c).y.abs();
+                da.total_cmp(&dc)
+            })
+            .unwrap()
+    };
+    let mut depths = Vec::new();
+    for seed in 0..20 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (pts, noise) = noisy_box_cloud(&washer, &camera, 0.01, 300, &mut rng);
+        let fitted = OrientedBox::fit_with_vertical(&pts, &Vector3::z()).unwrap();
+        assert!(
+            fitted.extents[thin(&fitted)] > 0.09,
+            "seed {seed}: {:?}",
+            fitted.extents
+        );
+        let shrunk = fitted.shrink_by_noise(&pts, &noise);
+        let k = thin(&shrunk);
+        assert!(
+            shrunk.extents[k] <= 0.06,
+            "seed {seed}: {:?}",
+            shrunk.extents
+        );
+        depths.push(shrunk.extents[k]);
+        for j in (0..3).filter(|&j| j != k) {
+            assert!(
+                (shrunk.extents[j] / 0.054 - 1.0).abs() < 0.03,
+                "seed {seed}: {:?}",
+                shrunk.extents
+            );
+        }
+        assert!(
+            (shrunk.center - washer.center).norm() < 0.003,
+            "seed {seed}: {}",
+            shrunk.center
+        );
+    }
+    depths.sort_by(f64::total_cmp);
+    assert!(depths[10] <= 0.03, "{depths:?}");
+    let cube = OrientedBox {
+        center: Point3::new(0.0, 2.0, 0.9),
+        rotation: nalgebra::Matrix3::identity(),
+        extents: Vector3::repeat(1.0),
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let (pts, noise) = noisy_box_cloud(&cube, &camera, 0.01, 2000, &mut rng);
+    let fitted = OrientedBox::fit(&pts, BoxFit::Pca, &Vector3::z()).unwrap();
+    let shrunk = fitted.shrink_by_noise(&pts, &noise);
+    for j in 0..3 {
+        assert!(
+            (shrunk.extents[j] / fitted.extents[j] - 1.0).abs() < 0.01,
+            "{:?} -> {:?}",
+            fitted.extents,
+            shrunk.extents
+        );
+    }
+    assert_eq!(
+        fitted.shrink_by_noise(&pts, &nalgebra::Matrix3::zeros()),
+        fitted
+    );
+}

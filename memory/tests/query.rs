@@ -42,6 +42,13 @@ fn gt_box(b: &WorldBox) -> OrientedBox {
 }
 
 fn build(dir: &std::path::Path, w: &TestWorld) -> ObjectMemory {
+    build_noisy(dir, w, 0.0)
+}
+
+/// [`build`] with relative depth noise `sigma` per pixel (`d (1 + sigma z)`, the sim GFM's model,
+/// seeded per keyframe).
+fn build_noisy(dir: &std::path::Path, w: &TestWorld, sigma: f64) -> ObjectMemory {
+    use rand::{RngExt, SeedableRng};
     let k = intrinsics(160, 120);
     let mut store = KeyframeStore::create(dir, DIM).unwrap();
     store.set_durable(false);
@@ -72,7 +79,16 @@ fn build(dir: &std::path::Path, w: &TestWorld) -> ObjectMemory {
     }
     let mut nodes = Vec::new();
     for (i, pose) in poses.iter().enumerate() {
-        let f = w.render(pose, &k);
+        let mut f = w.render(pose, &k);
+        if sigma > 0.0 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
+            for d in &mut f.depth.data {
+                let u: f64 = rng.random_range(f64::EPSILON..1.0);
+                let v: f64 = rng.random_range(0.0..1.0);
+                let z = (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos();
+                *d = (f64::from(*d) * (1.0 + sigma * z)) as f32;
+            }
+        }
         let kf = NewKeyframe {
             image: f.image,
             depth: f.depth,
@@ -360,4 +376,66 @@ fn near_duplicates_of_empty_views_are_skipped() {
     assert_eq!(stats.skipped_similar_empty, 1);
     assert_eq!(stats.segmenter_calls, 2);
     assert!(matches!(r, QueryResult::Found(_)), "{stats:?}");
+}
+
+/// Keyboards (4 cm thick) under 1 % per-pixel depth noise: their fitted boxes are 3 cm too tall
+/// on average (noise along the oblique rays); with `depth_noise` set to the noise (the moment of
+/// every fused view's rays) the excess falls below 0.6 of that (measured 1.5 cm), the 42 cm side
+/// stays within 5 % and no side falls below the truth. Both configurations query the same
+/// keyframes.
+#[test]
+fn depth_noise_shrinks_the_noise_out_of_fused_boxes() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = world();
+    let text = MockText { dim: DIM };
+    let seg = MockSegmenter {
+        world: &w,
+        min_pixels: 20,
+        calls: Default::default(),
+    };
+    let mem = build_noisy(dir.path(), &w, 0.01);
+    let base = *mem.config();
+    let nodes: Vec<(u64, Matrix4<f64>)> = (0..mem.store().len() as u64)
+        .map(|k| (k, mem.store().world_from_node(k).unwrap()))
+        .collect();
+    let mut store = Some(mem.into_store());
+    let mut height_error = |sigma: f64| {
+        let mut m = ObjectMemory::new(
+            store.take().unwrap(),
+            QueryConfig {
+                depth_noise: sigma,
+                ..base
+            },
+        );
+        m.set_world_from_nodes(&nodes).unwrap();
+        let out = m.query("keyboard", &text, &seg).unwrap();
+        let found = out.result.instances().to_vec();
+        let mut err = 0.0;
+        for g in instances_of(&w, "keyboard") {
+            let gb = gt_box(g);
+            let f = found
+                .iter()
+                .max_by(|a, b| a.bbox.iou(&gb).total_cmp(&b.bbox.iou(&gb)))
+                .expect("a keyboard box");
+            let c = f.bbox.canonical();
+            eprintln!("sigma {sigma}: {:?} vs {:?}", c.extents, gb.extents);
+            // the long side is seen whole, and no side is shrunk below the truth
+            assert!(
+                (c.extents[0] / gb.extents[0] - 1.0).abs() < 0.05,
+                "{:?}",
+                c.extents
+            );
+            for j in 1..3 {
+                assert!(c.extents[j] > 0.95 * gb.extents[j], "{:?}", c.extents);
+            }
+            err += (c.extents[2] - gb.extents[2]).abs();
+        }
+        store = Some(m.into_store());
+        err / 3.0
+    };
+    let plain = height_error(0.0);
+    let shrunk = height_error(0.01);
+    eprintln!("mean keyboard height error: {plain:.4} m plain, {shrunk:.4} m shrunk");
+    assert!(plain > 0.02, "the noise inflates the boxes: {plain}");
+    assert!(shrunk < 0.6 * plain, "{shrunk} vs {plain}");
 }
