@@ -226,12 +226,18 @@ impl Default for Config {
             graph: GraphConfig::default(),
             places: places::Params::default(),
             regions: regions::Params::default(),
-            // The memory's own defaults (its patient walk: 20 distinct empty views, 64 calls), with
-            // the similarity cutoff at 0.8 of the best: keyframes are taken every ~50 px of flow,
-            // so a small object is often far down the candidates (which see it too small or too far
-            // to segment at the top).
+            // The memory's own defaults (64 calls at most) with a deeper walk: keyframes are taken
+            // every ~50 px of flow, so a small object is often far down the candidates (which see
+            // it too small or too far to segment at the top). The similarity cutoff is 0.7 of the
+            // best (the memory's: 0.9) and the walk stops after 40 empty calls (the memory's: 20).
+            // On `foundit demo` seeds 0 / 1 / 2, 0.8 and 20 ->
+            // 0.7 and 40: strict recall 0.825 -> 0.865, 0.513 -> 0.564, 0.730 -> 0.765; weak
+            // recall 0.873 -> 0.913, 0.530 -> 0.829, 0.896 -> 0.922 (seed 1's washers of the heart
+            // first show at candidate 239, beyond the old cutoff); segmenter calls over the
+            // demo's queries 689 -> 1370, 607 -> 1216, 540 -> 1137 (an absent concept costs 40).
             memory: memory::QueryConfig {
-                min_score_ratio: 0.8,
+                min_score_ratio: 0.7,
+                max_consecutive_empty: 40,
                 ..memory::QueryConfig::default()
             },
         }
