@@ -34,6 +34,11 @@ pub struct DemoOptions {
     pub out: PathBuf,
     /// Pipeline configuration.
     pub config: Config,
+    /// The kind of the label embedder `run_demo` is given: the map records it (with the seed) as
+    /// its source, so that `foundit query MAP ...` reopens the demo's map with the same models.
+    pub labels: crate::commands::LabelChoice,
+    /// Only the first this many frames of the trajectory (all when `None`).
+    pub frames: Option<usize>,
 }
 
 /// Object metrics (Clio protocol) plus per-query outcomes.
@@ -279,7 +284,10 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         ..WorldParams::default()
     })?;
     let traj_params = TrajectoryParams::default();
-    let poses = world.trajectory(&traj_params)?;
+    let mut poses = world.trajectory(&traj_params)?;
+    if let Some(n) = opts.frames {
+        poses.truncate(n.max(1));
+    }
     let intrinsics = Intrinsics::default();
     let mut config = opts.config.clone();
     config.mapping.camera_height_m = traj_params.camera_height;
@@ -304,6 +312,20 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         &map_dir,
         labels.dim(),
     )?;
+    // how the map was made, so that the query commands reopen it with the demo's models
+    let source = crate::commands::MapSource {
+        format: crate::commands::InputFormat::Sim,
+        input: None,
+        frames: opts.frames,
+        models: crate::commands::ModelSpec::Sim(crate::commands::SimModelSpec {
+            seed: opts.seed,
+            labels: opts.labels.clone(),
+            posed: false,
+        }),
+    };
+    mapper.set_source(
+        serde_json::to_value(&source).map_err(|e| PipelineError::Input(e.to_string()))?,
+    );
     let pose_book = PoseBook::default();
     let run = SimRun {
         world: &world,
@@ -320,6 +342,8 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         }
         last = i;
     })?;
+    // the keyframes' true poses, which the segmenter oracle renders at query time
+    pose_book.save(&map_dir.join(crate::commands::SIM_POSES_FILE))?;
     log(&format!(
         "mapped {} keyframes in {} submaps, {} places",
         stats.keyframes,

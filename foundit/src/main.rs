@@ -47,6 +47,10 @@ enum Command {
         /// else .venv/bin/python here, else that of the workspace the binary was built in).
         #[arg(long)]
         python: Option<PathBuf>,
+        /// Only the first N frames of the trajectory (a quick look; the metrics then cover only
+        /// what those frames saw).
+        #[arg(long)]
+        frames: Option<usize>,
     },
     /// Map an input into a map folder; rerunning on the same folder continues where it stopped.
     Map {
@@ -425,14 +429,16 @@ fn main() -> anyhow::Result<()> {
             labels,
             minilm_dir,
             python,
+            frames,
         } => {
             let config = match config {
                 Some(p) => Config::load(&p)?,
                 None => Config::default(),
             };
             let python = python.unwrap_or_else(commands::default_python);
-            let labels = match labels.as_str() {
-                "minilm" => Labels::MiniLm(Box::new(match minilm_dir {
+            let choice = parse_labels(&labels)?;
+            let labels = match choice {
+                LabelChoice::Minilm => Labels::MiniLm(Box::new(match minilm_dir {
                     Some(d) => MiniLmLabels::from_dir(&d)
                         .with_context(|| format!("loading MiniLM from {}", d.display()))?,
                     None => MiniLmLabels::from_python(&python).with_context(|| {
@@ -442,13 +448,16 @@ fn main() -> anyhow::Result<()> {
                         )
                     })?,
                 })),
-                "hashing" => Labels::Hashing(sim::HashingEmbedder::new(sim::HashingEmbedder::DEFAULT_DIM)?),
-                other => bail!("unknown label embedder '{other}' (minilm | hashing)"),
+                LabelChoice::Hashing => {
+                    Labels::Hashing(sim::HashingEmbedder::new(sim::HashingEmbedder::DEFAULT_DIM)?)
+                }
             };
             let opts = DemoOptions {
                 seed,
                 out: out.clone(),
                 config,
+                labels: choice,
+                frames,
             };
             let m = run_demo(&opts, &labels, |s| eprintln!("{s}"))?;
             println!(

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use foundit::commands::{self, InputFormat, LabelChoice, LabelSource, MapOptions, ModelsFile};
 use serde_json::Value;
 
-use crate::common::{bin, python, run_err, run_json};
+use crate::common::{bin, python, run, run_err, run_json};
 
 /// Frames of the trajectory used here (stride 2: 60 frames, 4-5 submaps).
 const FRAMES: usize = 120;
@@ -568,4 +568,43 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
             assert!((p - q).abs() < 0.02, "box centres {p} vs {q}");
         }
     }
+}
+
+/// The demo's map records how it was made and the keyframes' true poses, so the query commands
+/// reopen it with the demo's models: in a new process each object the demo found is found again
+/// with as many instances (the walk is deterministic), and a region query answers.
+#[test]
+fn the_demo_map_answers_queries_in_a_new_process() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let o = out.to_str().unwrap();
+    let out_run = run(&[
+        "demo", "--seed", "0", "--frames", "150", "--labels", "hashing", "--out", o,
+    ]);
+    assert!(
+        out_run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out_run.stderr)
+    );
+    let metrics: Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    let found: Vec<(String, u64)> = metrics["objects"]["queries"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter_map(|(q, r)| {
+            let n = r["found"].as_u64().unwrap();
+            (n > 0).then(|| (q.clone(), n))
+        })
+        .collect();
+    assert!(found.len() >= 3, "the demo found too little: {found:?}");
+    let map = out.join("map");
+    let m = map.to_str().unwrap();
+    for (q, n) in found.iter().take(3) {
+        let v = run_json(&["query", m, q]);
+        assert_eq!(v["status"], "found", "{q}: {v}");
+        assert_eq!(v["instances"].as_array().unwrap().len() as u64, *n, "{q}");
+    }
+    let r = run_json(&["region", m, "kitchen"]);
+    assert!(r["regions"].is_array(), "{r}");
 }
