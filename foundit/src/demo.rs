@@ -56,6 +56,11 @@ pub struct ObjectReport {
     pub queries: BTreeMap<String, QueryReport>,
     /// Queries for classes that are not in the world, and whether each answered "not present".
     pub absent_queries: BTreeMap<String, bool>,
+    /// Segmenter calls of all the object queries above (present and absent classes): the cost
+    /// of the walk in model inferences (SAM3 on a GPU: tens of milliseconds each).
+    pub segmenter_calls: usize,
+    /// Wall time of all the object queries (seconds), the simulator's segmenter oracle included.
+    pub query_wall_s: f64,
 }
 
 /// One object query of the demo.
@@ -366,12 +371,17 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
     let mut gt: Tasks<memory::OrientedBox> = Vec::new();
     let mut preds: Tasks<ScoredBox> = Vec::new();
     let mut queries = BTreeMap::new();
+    let mut query_wall = std::time::Duration::ZERO;
+    let mut segmenter_calls = 0usize;
     for (q, boxes) in &gt_tasks {
         gt.push((
             q.clone(),
             boxes.iter().map(|b| to_memory_box(&(b.into()))).collect(),
         ));
+        let t = Instant::now();
         let outcome = mapper.query_objects(q, &text, &segmenter)?;
+        query_wall += t.elapsed();
+        segmenter_calls += outcome.stats.segmenter_calls;
         let inst = outcome.result.instances();
         let pred: Vec<ScoredBox> = inst
             .iter()
@@ -407,7 +417,10 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         .iter()
         .filter(|q| world.class_id(q).is_none())
     {
+        let t = Instant::now();
         let o = mapper.query_objects(q, &text, &segmenter)?;
+        query_wall += t.elapsed();
+        segmenter_calls += o.stats.segmenter_calls;
         absent_queries.insert(
             q.to_string(),
             matches!(o.result, memory::QueryResult::NotPresent),
@@ -424,6 +437,8 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         clio,
         queries,
         absent_queries,
+        segmenter_calls,
+        query_wall_s: query_wall.as_secs_f64(),
     };
 
     // Rooms: closed-set partition against the ground-truth rooms (HOV-SG).
