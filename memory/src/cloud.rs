@@ -69,7 +69,11 @@ pub struct CloudParams {
     /// 0.521 -> 0.530, 0.800 -> 0.722. Still off: the boxes fit better, and a few more centroids
     /// fall outside them. Again with `foundit`'s within-submap pose refinement (ATE 1.6 to
     /// 1.9 cm), seeds 0 / 1 / 2, off -> on: IoU 0.261 -> 0.312, 0.252 -> 0.283, 0.276 -> 0.329;
-    /// strict recall 0.825 -> 0.778, 0.513 -> 0.513, 0.730 -> 0.687: the same trade.
+    /// strict recall 0.825 -> 0.778, 0.513 -> 0.513, 0.730 -> 0.687: the same trade. With a 9 x 9
+    /// window ([`Self::depth_edge_window`] 4) and `foundit`'s deeper walk (0.7 of the best, 40
+    /// empty calls): ground-truth poses and noisy depth (`gt_world --noisy`, seed 0) IoU 0.332 ->
+    /// 0.442, strict recall 0.929 -> 0.913; `foundit demo` seed 0 IoU 0.260 -> 0.334, strict
+    /// recall 0.865 -> 0.825.
     pub plane_depth: bool,
 }
 
