@@ -4,7 +4,13 @@ use nalgebra::{Matrix3, Matrix4, Point3, Vector3, Vector4};
 
 /// Applies a 4x4 transform projectively: `dehom(M [p; 1])`. `None` at the plane at infinity.
 pub fn transform(m: &Matrix4<f64>, p: &Point3<f64>) -> Option<Point3<f64>> {
-    let h = m * Vector4::new(p.x, p.y, p.z, 1.0);
+    dehomogenize(&(m * Vector4::new(p.x, p.y, p.z, 1.0)))
+}
+
+/// `dehom(h) = (h_x, h_y, h_z) / h_w`; `None` for a non-finite `h` or one at the plane at
+/// infinity (`|h_w| <= 1e-12`).
+#[inline]
+pub fn dehomogenize(h: &Vector4<f64>) -> Option<Point3<f64>> {
     (h.w.abs() > 1e-12 && h.iter().all(|v| v.is_finite()))
         .then(|| Point3::new(h.x / h.w, h.y / h.w, h.z / h.w))
 }

@@ -1140,14 +1140,10 @@ impl Mapper {
                         continue;
                     }
                     let xc = Point3::new(xn * d, yn * d, d);
-                    let hx = (m0 * xn + row_ray) * d + m3;
-                    if hx.w.is_nan() || hx.w.abs() <= 1e-12 {
+                    let Some(x) = crate::geometry::dehomogenize(&((m0 * xn + row_ray) * d + m3))
+                    else {
                         continue;
-                    }
-                    let x = Point3::new(hx.x / hx.w, hx.y / hx.w, hx.z / hx.w);
-                    if !(x.x.is_finite() && x.y.is_finite() && x.z.is_finite()) {
-                        continue;
-                    }
+                    };
                     // Every finite pixel of the overlap frames takes part in the scale estimate
                     // (its fall-backs use the unconfident ones); only confident pixels make points.
                     // (pixels come in increasing index order: the maps are bulk-built below)

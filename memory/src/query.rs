@@ -951,7 +951,8 @@ impl ObjectMemory {
                     truncated: touches_border(&m.mask),
                 };
                 let camera_centre = this_view.map(|v| v.0);
-                let rays = camera_centre.map(|c| {
+                // the rays' moment only where the depth-noise correction uses it
+                let rays = camera_centre.filter(|_| cfg.depth_noise > 0.0).map(|c| {
                     let mut r = RayMoment::new();
                     r.add(&cloud.world, &c);
                     r
@@ -1223,7 +1224,9 @@ fn build_instance(
                 .filter_map(|p| transform_point(&m, p)),
         );
         if let Some(c) = transform_point(&m, &Point3::origin()) {
-            rays.add(&points[start..], &c);
+            if cfg.depth_noise > 0.0 {
+                rays.add(&points[start..], &c);
+            }
             cameras.push(c);
         }
     }

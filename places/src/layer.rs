@@ -634,16 +634,14 @@ impl PlacesLayer {
 
     /// The points a cross-submap blocking test probes for tile frame `f`: its centre and eight
     /// points on the circle of radius [`Params::cross_submap_radius`] around it in its plane.
-    fn probes(&self, f: &TileFrame) -> Vec<Point3<f64>> {
+    fn probes(&self, f: &TileFrame) -> impl Iterator<Item = Point3<f64>> {
         let r = self.params.cross_submap_radius;
-        let mut out = vec![f.centre];
-        if r > 0.0 {
-            for k in 0..8 {
-                let a = f64::from(k) * std::f64::consts::FRAC_PI_4;
-                out.push(f.centre + r * (a.cos() * f.u.into_inner() + a.sin() * f.v.into_inner()));
-            }
-        }
-        out
+        let (c, u, v) = (f.centre, f.u.into_inner(), f.v.into_inner());
+        let ring = (0..if r > 0.0 { 8 } else { 0 }).map(move |k| {
+            let a = f64::from(k) * std::f64::consts::FRAC_PI_4;
+            c + r * (a.cos() * u + a.sin() * v)
+        });
+        std::iter::once(c).chain(ring)
     }
 
     /// Whether a probe of tile frame `f` ([`Self::probes`]) lies over a blocked cell of submap `o`.
@@ -654,7 +652,7 @@ impl PlacesLayer {
         self.submaps[o]
             .blocked_box
             .is_some_and(|b| b.within(&f.centre, r))
-            && self.probes(f).iter().any(|p| self.blocked_in(o, p))
+            && self.probes(f).any(|p| self.blocked_in(o, &p))
     }
 
     /// Whether the world point `p` lies over a blocked cell of submap `o`.

@@ -520,9 +520,10 @@ fn floor_under_a_table_seen_from_another_submap_is_dropped() {
 fn cross_submap_test_probes_around_the_tile_centre() {
     // Submap 0 sees the whole floor, under the table [2, 3] x [1, 2] too, and none of its top.
     // Submap 1 sees the floor around the table (not under it) and only a strip of the top, from
-    // y = 1 to its last row of points at y = e (a grazing view records a few lines of a top). A tile of submap 0 whose centre
-    // lies within `cross_submap_radius` (0.1 m, less the probes' spacing and a cell) of the strip is dropped; probing the centre alone
-    // keeps those beyond the strip's last cell. Cells are 3.1 cm.
+    // y = 1 to its last row of points at y = e (a grazing view records a few lines of a top). A
+    // tile of submap 0 whose centre lies within `cross_submap_radius` (0.1 m, less the probes'
+    // spacing and a cell) of the strip is dropped; probing the centre alone keeps those beyond
+    // the strip's last cell. Cells are 3.1 cm.
     let mut floor = Scene::default();
     floor.floor((0.0, 6.0), (0.0, 4.0), 0.0, 0.05);
     let a = cut(
