@@ -200,7 +200,89 @@ pub fn query_detailed<G>(
 where
     G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable + GraphProp,
 {
-    RegionIndex::new(graph, place_stats, params)?.query_detailed(query_embedding)
+    RegionIndex::unprepared(graph, place_stats, params)?.once(query_embedding)
+}
+
+/// `P kappa` under [`Scoring::ConfidenceWeighted`] (`None` under [`Scoring::Kappa`]).
+fn confidence_of(
+    adj: &Adjacency,
+    kappas: &[f64],
+    params: &Params,
+) -> Result<Option<Vec<f64>>, RegionsError> {
+    Ok(if params.scoring == Scoring::ConfidenceWeighted {
+        Some(propagate_adj(adj, kappas, kappas, &params.propagation)?.values)
+    } else {
+        None
+    })
+}
+
+/// [`RegionIndex::score`] of the places of `adj` (checked: `stats` has `adj.bound()` entries,
+/// the present ones of dimension `dim`).
+fn score_places(
+    adj: &Adjacency,
+    stats: &[PlaceStat],
+    kappas: &[f64],
+    dim: usize,
+    query_embedding: &[f32],
+) -> Result<Scored, RegionsError> {
+    if query_embedding.len() != dim {
+        return Err(RegionsError::LengthMismatch {
+            what: "place mean (query dimension)",
+            expected: query_embedding.len(),
+            got: dim,
+        });
+    }
+    let q = normalized_query(query_embedding, dim)?;
+    let mut cosines = vec![0.0; adj.bound()];
+    for_each_chunk(&mut cosines, SCORE_CHUNK, |start, chunk| {
+        for (k, c) in chunk.iter_mut().enumerate() {
+            let i = start + k;
+            if adj.present[i] {
+                *c = f64::from(dot(&stats[i].mean, &q));
+            }
+        }
+    });
+    let scores: Vec<f64> = cosines.iter().zip(kappas).map(|(c, k)| k * c).collect();
+    check_finite("scores", &scores)?;
+    Ok(Scored { scores, cosines })
+}
+
+/// Raw scores and cosines of one query (see [`RegionIndex::score`]).
+struct Scored {
+    scores: Vec<f64>,
+    cosines: Vec<f64>,
+}
+
+/// Places per scoring task (about 1 MB of 512-d means: large enough that a task costs far more
+/// than its scheduling, small enough to balance two to a few dozen cores).
+const SCORE_CHUNK: usize = 512;
+
+/// `f(start, chunk)` on consecutive chunks of `out` of `size` elements, in parallel with the
+/// `rayon` feature.
+fn for_each_chunk<T: Send>(out: &mut [T], size: usize, f: impl Fn(usize, &mut [T]) + Sync) {
+    #[cfg(feature = "rayon")]
+    {
+        use rayon::prelude::*;
+        out.par_chunks_mut(size)
+            .enumerate()
+            .for_each(|(c, chunk)| f(c * size, chunk));
+    }
+    #[cfg(not(feature = "rayon"))]
+    for (c, chunk) in out.chunks_mut(size).enumerate() {
+        f(c * size, chunk);
+    }
+}
+
+/// `(a(), b())`, on two rayon tasks with the `rayon` feature.
+fn join<A: Send, B: Send>(a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
+    #[cfg(feature = "rayon")]
+    {
+        rayon::join(a, b)
+    }
+    #[cfg(not(feature = "rayon"))]
+    {
+        (a(), b())
+    }
 }
 
 /// A places graph and its statistics prepared for many region queries.
@@ -210,7 +292,8 @@ where
 /// the propagated confidence `P kappa`. [`RegionIndex::query`] then scores, propagates `s` alone
 /// (started from `(P kappa) c`, `c` the cosines, which is the fixed point wherever the cosines are
 /// locally constant), splits and extracts components. [`query`] builds an index and queries it
-/// once, so both give the same results.
+/// once (propagating `P kappa` while it scores the places, on two rayon tasks with the `rayon`
+/// feature), so both give the same results, bit for bit.
 ///
 /// The index borrows the statistics: rebuild it when the places graph or the statistics change.
 ///
@@ -256,6 +339,20 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
     where
         G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
     {
+        let mut index = Self::unprepared(graph, place_stats, params)?;
+        index.confidence = index.propagated_confidence()?;
+        Ok(index)
+    }
+
+    /// [`RegionIndex::new`] without `P kappa` (see [`RegionIndex::propagated_confidence`]).
+    fn unprepared<G>(
+        graph: G,
+        place_stats: &'a [PlaceStat],
+        params: &Params,
+    ) -> Result<Self, RegionsError>
+    where
+        G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
+    {
         let adj = Adjacency::from_graph(graph);
         let n = adj.bound();
         if place_stats.len() != n {
@@ -290,11 +387,6 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
             kappas[i] = p.kappa;
         }
         check_kappas(&kappas)?;
-        let confidence = if params.scoring == Scoring::ConfidenceWeighted {
-            Some(propagate_adj(&adj, &kappas, &kappas, &params.propagation)?.values)
-        } else {
-            None
-        };
         let ids = (0..n).map(|i| graph.from_index(i)).collect();
         Ok(Self {
             adj,
@@ -304,8 +396,27 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
             kappas,
             dim,
             params: *params,
-            confidence,
+            confidence: None,
         })
+    }
+
+    /// `P kappa` under [`Scoring::ConfidenceWeighted`] (`None` under [`Scoring::Kappa`]).
+    fn propagated_confidence(&self) -> Result<Option<Vec<f64>>, RegionsError> {
+        confidence_of(&self.adj, &self.kappas, &self.params)
+    }
+
+    /// The one-shot [`query_detailed`]: prepares the index and answers one query, propagating
+    /// the confidences (which do not depend on the query) while the places are scored (which does
+    /// not depend on the propagation), on two rayon tasks.
+    fn once(mut self, query_embedding: &[f32]) -> Result<QueryOutcome<N>, RegionsError> {
+        let (adj, kappas, params) = (&self.adj, &self.kappas, &self.params);
+        let (stats, dim) = (self.stats, self.dim);
+        let (confidence, scored) = join(
+            || confidence_of(adj, kappas, params),
+            || score_places(adj, stats, kappas, dim, query_embedding),
+        );
+        self.confidence = confidence?;
+        self.finish(scored?)
     }
 
     /// The settings the index was prepared with.
@@ -330,23 +441,28 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
 
     /// [`RegionIndex::query`] with the intermediate scores and the split (see [`query_detailed`]).
     pub fn query_detailed(&self, query_embedding: &[f32]) -> Result<QueryOutcome<N>, RegionsError> {
+        self.finish(self.score(query_embedding)?)
+    }
+
+    /// The raw scores `s_i = kappa_i c_i` and the cosines `c_i = <mu_i, q>` (holes hold 0).
+    ///
+    /// With the `rayon` feature the places are scored in chunks on rayon's pool: reading the
+    /// means (`n d` floats, 20 MB for 10,000 places at d = 512) bounds the query, and two cores
+    /// read them twice as fast as one. Each value is the same `f32` dot product either way.
+    fn score(&self, query_embedding: &[f32]) -> Result<Scored, RegionsError> {
+        score_places(
+            &self.adj,
+            self.stats,
+            &self.kappas,
+            self.dim,
+            query_embedding,
+        )
+    }
+
+    /// Propagation, split and components of scored places.
+    fn finish(&self, scored: Scored) -> Result<QueryOutcome<N>, RegionsError> {
         let (adj, params, n) = (&self.adj, &self.params, self.adj.bound());
-        if query_embedding.len() != self.dim {
-            return Err(RegionsError::LengthMismatch {
-                what: "place mean (query dimension)",
-                expected: query_embedding.len(),
-                got: self.dim,
-            });
-        }
-        let q = normalized_query(query_embedding, self.dim)?;
-        let mut scores = vec![0.0; n];
-        let mut cosines = vec![0.0; n];
-        for &i in &self.present {
-            let p = &self.stats[i];
-            cosines[i] = f64::from(dot(&p.mean, &q));
-            scores[i] = p.kappa * cosines[i];
-        }
-        check_finite("scores", &scores)?;
+        let Scored { scores, cosines } = scored;
         let kappas = &self.kappas;
         let (propagated, pk) = match (params.scoring, &self.confidence) {
             (Scoring::ConfidenceWeighted, Some(pk)) => {
