@@ -195,7 +195,8 @@ pub struct ObjectInstance {
     pub bbox: OrientedBox,
     /// World points (fused over observations, subsampled to `max_instance_points`).
     pub points: Vec<Point3<f64>>,
-    /// Best text-image similarity over its source keyframes (ranks instances, e.g. for Clio).
+    /// Best text-image similarity over its source keyframes (ranks instances, e.g. for Clio; ties
+    /// are broken by the number of observations, then of points).
     pub score: f32,
     /// The keyframe observations fused into it.
     pub observations: Vec<Observation>,
@@ -986,7 +987,7 @@ impl ObjectMemory {
         if instances.is_empty() {
             return Ok((QueryResult::NotPresent, stats));
         }
-        instances.sort_by(|a, b| b.score.total_cmp(&a.score));
+        instances.sort_by(rank_order);
         Ok((QueryResult::Found(instances.into()), stats))
     }
 
@@ -1083,6 +1084,20 @@ impl ObjectMemory {
         instances.push(build_instance(&self.store, obs, cfg)?);
         Ok(())
     }
+}
+
+/// The order of a query's instances: best score first; among equal scores (the masks of one
+/// keyframe share its similarity) the instance with more observations, then with more
+/// back-projected points, first: a fragment that one view cut off ranks below the instance that
+/// several views agree on. Equal in all three: the order of discovery (the sort is stable).
+fn rank_order(a: &ObjectInstance, b: &ObjectInstance) -> std::cmp::Ordering {
+    let support = |i: &ObjectInstance| -> usize {
+        i.observations.iter().map(|o| o.camera_points.len()).sum()
+    };
+    b.score
+        .total_cmp(&a.score)
+        .then(b.observations.len().cmp(&a.observations.len()))
+        .then_with(|| support(b).cmp(&support(a)))
 }
 
 /// A detection's mask with its keyframe's depth and camera, for the fusion votes.
@@ -1245,4 +1260,61 @@ fn build_instance(
         score,
         observations,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn instance(score: f32, views: &[(KeyframeId, usize)]) -> ObjectInstance {
+        let observations = views
+            .iter()
+            .map(|&(keyframe, n)| Observation {
+                keyframe,
+                node: 0,
+                mask_score: 0.9,
+                similarity: score,
+                camera_points: vec![Point3::new(0.0, 0.0, 1.0); n],
+                truncated: false,
+            })
+            .collect();
+        ObjectInstance {
+            bbox: OrientedBox::axis_aligned(Point3::origin(), Vector3::repeat(0.1)),
+            points: vec![Point3::origin()],
+            score,
+            observations,
+        }
+    }
+
+    /// Score first; among equal scores more views, then more points; then discovery order.
+    #[test]
+    fn ties_rank_the_better_supported_instance_first() {
+        let mut v = [
+            instance(0.5, &[(1, 40)]),          // a fragment of keyframe 1
+            instance(0.5, &[(1, 300), (2, 5)]), // the object, seen twice
+            instance(0.4, &[(3, 900), (4, 900), (5, 900)]),
+            instance(0.5, &[(1, 41)]),
+            instance(0.6, &[(6, 1)]),
+            instance(0.5, &[(7, 40)]), // same support as the first: stays after it
+        ];
+        v.sort_by(rank_order);
+        let order: Vec<(f32, KeyframeId, usize)> = v
+            .iter()
+            .map(|i| {
+                let n = i.observations.iter().map(|o| o.camera_points.len()).sum();
+                (i.score, i.observations[0].keyframe, n)
+            })
+            .collect();
+        assert_eq!(
+            order,
+            vec![
+                (0.6, 6, 1),
+                (0.5, 1, 305),
+                (0.5, 1, 41),
+                (0.5, 1, 40),
+                (0.5, 7, 40),
+                (0.4, 3, 2700),
+            ]
+        );
+    }
 }
