@@ -22,6 +22,7 @@ use sim::{
 
 use crate::config::Config;
 use crate::geometry::{Similarity, rmse, umeyama};
+use crate::labels::Labels;
 use crate::pipeline::{Anchoring, Mapper, PipelineError, Result, SubmapTiming};
 use crate::sim_source::{PoseBook, SimRun, SimSegmenter, SimTextEncoder};
 
@@ -34,9 +35,6 @@ pub struct DemoOptions {
     pub out: PathBuf,
     /// Pipeline configuration.
     pub config: Config,
-    /// The kind of the label embedder `run_demo` is given: the map records it (with the seed) as
-    /// its source, so that `foundit query MAP ...` reopens the demo's map with the same models.
-    pub labels: crate::commands::LabelChoice,
     /// Only the first this many frames of the trajectory (all when `None`).
     pub frames: Option<usize>,
 }
@@ -273,11 +271,10 @@ fn align_box(a: &Similarity, b: &memory::OrientedBox) -> memory::OrientedBox {
 }
 
 /// Runs the demo with the given label embedder; writes `metrics.json` and the exports to `out`.
-pub fn run_demo<E: LabelEmbedder + Copy>(
-    opts: &DemoOptions,
-    labels: E,
-    mut log: impl FnMut(&str),
-) -> Result<Metrics> {
+///
+/// The map records the embedder's kind ([`Labels::choice`]) with the seed as its source, so that
+/// `foundit query MAP ...` reopens the demo's map with the same models.
+pub fn run_demo(opts: &DemoOptions, labels: &Labels, mut log: impl FnMut(&str)) -> Result<Metrics> {
     let start = Instant::now();
     let io = |path: &Path| {
         let path = path.display().to_string();
@@ -324,7 +321,7 @@ pub fn run_demo<E: LabelEmbedder + Copy>(
         frames: opts.frames,
         models: crate::commands::ModelSpec::Sim(crate::commands::SimModelSpec {
             seed: opts.seed,
-            labels: opts.labels.clone(),
+            labels: labels.choice(),
             posed: false,
         }),
     };

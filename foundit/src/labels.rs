@@ -62,6 +62,16 @@ pub enum Labels {
     Hashing(HashingEmbedder),
 }
 
+impl Labels {
+    /// The kind of this embedder (what a map's source records).
+    pub fn choice(&self) -> crate::commands::LabelChoice {
+        match self {
+            Labels::MiniLm(_) => crate::commands::LabelChoice::Minilm,
+            Labels::Hashing(_) => crate::commands::LabelChoice::Hashing,
+        }
+    }
+}
+
 impl LabelEmbedder for Labels {
     fn dim(&self) -> usize {
         match self {

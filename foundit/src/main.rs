@@ -456,7 +456,6 @@ fn main() -> anyhow::Result<()> {
                 seed,
                 out: out.clone(),
                 config,
-                labels: choice,
                 frames,
             };
             let m = run_demo(&opts, &labels, |s| eprintln!("{s}"))?;
