@@ -572,8 +572,9 @@ pub fn run_demo(opts: &DemoOptions, labels: &Labels, mut log: impl FnMut(&str)) 
         .collect();
     // Open-vocabulary region queries: which ground-truth rooms do the regions cover?
     let mut region_queries = BTreeMap::new();
+    let region_index = mapper.region_index(stats_places)?;
     for v in &vocab {
-        let regs = mapper.query_regions(&stats_places, &labels.embed(v))?;
+        let regs = region_index.query(&labels.embed(v))?;
         let mut hit = Vec::new();
         for r in &regs {
             let mut votes: BTreeMap<String, usize> = BTreeMap::new();

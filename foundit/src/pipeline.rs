@@ -1794,6 +1794,20 @@ impl Mapper {
         )?)
     }
 
+    /// The places graph and `stats` prepared for many region queries (adjacency, checks and the
+    /// propagated confidence once; see [`regions::RegionIndex`]): each query then costs about half
+    /// of [`Mapper::query_regions`]. The index owns `stats`; rebuild it when the places change.
+    pub fn region_index(
+        &self,
+        stats: Vec<PlaceStat>,
+    ) -> Result<regions::RegionIndex<'static, places::petgraph::stable_graph::NodeIndex>> {
+        Ok(regions::RegionIndex::new_owned(
+            self.places.graph(),
+            stats,
+            &self.config.regions,
+        )?)
+    }
+
     /// A path on the places graph between two world points (nearest places).
     pub fn plan(&self, from: &Point3<f64>, to: &Point3<f64>) -> Route {
         self.places.shortest_path_between_points(from, to)

@@ -20,7 +20,11 @@ pub struct MapScene<'a, T: memory::TextEncoder, S: memory::Segmenter> {
     mapper: &'a mut Mapper,
     text: T,
     segmenter: S,
+    /// The per-place statistics.
     stats: Vec<PlaceStat>,
+    /// The places prepared for region queries (built at the first one: the places do not change
+    /// while a scene is queried).
+    region_index: Option<regions::RegionIndex<'static, places::petgraph::stable_graph::NodeIndex>>,
     objects: BTreeMap<String, ObjectInfo>,
     object_queries: BTreeMap<String, Vec<String>>,
     regions: BTreeMap<String, RegionInfo>,
@@ -40,6 +44,7 @@ impl<'a, T: memory::TextEncoder, S: memory::Segmenter> MapScene<'a, T, S> {
             text,
             segmenter,
             stats,
+            region_index: None,
             objects: BTreeMap::new(),
             object_queries: BTreeMap::new(),
             regions: BTreeMap::new(),
@@ -115,7 +120,13 @@ impl<T: memory::TextEncoder, S: memory::Segmenter> SceneGraph for MapScene<'_, T
                 .collect());
         }
         let e = self.text.encode_text(&q).map_err(err)?;
-        let found = self.mapper.query_regions(&self.stats, &e).map_err(err)?;
+        let index = match self.region_index.take() {
+            Some(index) => index,
+            None => self.mapper.region_index(self.stats.clone()).map_err(err)?,
+        };
+        let found = index.query(&e).map_err(err);
+        self.region_index = Some(index);
+        let found = found?;
         let g = self.mapper.places().graph();
         let mut ids = Vec::new();
         for (k, r) in found.iter().enumerate() {

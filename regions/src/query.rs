@@ -1,5 +1,7 @@
 //! The open-vocabulary region query: score, propagate, split, connected components (Sec. III-D).
 
+use std::borrow::Cow;
+
 use petgraph::visit::{GraphProp, IntoNeighbors, IntoNodeIdentifiers, NodeIndexable};
 
 use crate::csr::Adjacency;
@@ -200,7 +202,7 @@ pub fn query_detailed<G>(
 where
     G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable + GraphProp,
 {
-    RegionIndex::unprepared(graph, place_stats, params)?.once(query_embedding)
+    RegionIndex::unprepared(graph, Cow::Borrowed(place_stats), params)?.once(query_embedding)
 }
 
 /// `P kappa` under [`Scoring::ConfidenceWeighted`] (`None` under [`Scoring::Kappa`]).
@@ -295,7 +297,9 @@ fn join<A: Send, B: Send>(a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + 
 /// once (propagating `P kappa` while it scores the places, on two rayon tasks with the `rayon`
 /// feature), so both give the same results, bit for bit.
 ///
-/// The index borrows the statistics: rebuild it when the places graph or the statistics change.
+/// The index borrows the statistics ([`RegionIndex::new`]) or owns them
+/// ([`RegionIndex::new_owned`], for a holder that outlives the caller's copy, such as a scene
+/// answering an agent's queries): rebuild it when the places graph or the statistics change.
 ///
 /// ```
 /// use petgraph::graph::UnGraph;
@@ -318,7 +322,7 @@ pub struct RegionIndex<'a, N> {
     adj: Adjacency,
     /// Node id of every index (holes included; never returned for them).
     ids: Vec<N>,
-    stats: &'a [PlaceStat],
+    stats: Cow<'a, [PlaceStat]>,
     present: Vec<usize>,
     kappas: Vec<f64>,
     dim: usize,
@@ -339,7 +343,21 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
     where
         G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
     {
-        let mut index = Self::unprepared(graph, place_stats, params)?;
+        let mut index = Self::unprepared(graph, Cow::Borrowed(place_stats), params)?;
+        index.confidence = index.propagated_confidence()?;
+        Ok(index)
+    }
+
+    /// [`RegionIndex::new`] owning `place_stats`.
+    pub fn new_owned<G>(
+        graph: G,
+        place_stats: Vec<PlaceStat>,
+        params: &Params,
+    ) -> Result<RegionIndex<'static, N>, RegionsError>
+    where
+        G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
+    {
+        let mut index = RegionIndex::unprepared(graph, Cow::Owned(place_stats), params)?;
         index.confidence = index.propagated_confidence()?;
         Ok(index)
     }
@@ -347,7 +365,7 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
     /// [`RegionIndex::new`] without `P kappa` (see [`RegionIndex::propagated_confidence`]).
     fn unprepared<G>(
         graph: G,
-        place_stats: &'a [PlaceStat],
+        place_stats: Cow<'a, [PlaceStat]>,
         params: &Params,
     ) -> Result<Self, RegionsError>
     where
@@ -410,7 +428,7 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
     /// not depend on the propagation), on two rayon tasks.
     fn once(mut self, query_embedding: &[f32]) -> Result<QueryOutcome<N>, RegionsError> {
         let (adj, kappas, params) = (&self.adj, &self.kappas, &self.params);
-        let (stats, dim) = (self.stats, self.dim);
+        let (stats, dim) = (&*self.stats, self.dim);
         let (confidence, scored) = join(
             || confidence_of(adj, kappas, params),
             || score_places(adj, stats, kappas, dim, query_embedding),
@@ -452,7 +470,7 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
     fn score(&self, query_embedding: &[f32]) -> Result<Scored, RegionsError> {
         score_places(
             &self.adj,
-            self.stats,
+            &self.stats,
             &self.kappas,
             self.dim,
             query_embedding,

@@ -169,6 +169,7 @@ fn prepared_index_equals_one_shot_queries() {
             ..Params::default()
         };
         let index = RegionIndex::new(&g, &stats, &params).unwrap();
+        let owned = RegionIndex::new_owned(&g, stats.clone(), &params).unwrap();
         assert_eq!(index.len(), g.node_count());
         for c in 0..5 {
             let q = fixtures::category_direction(c, DIM);
@@ -176,6 +177,7 @@ fn prepared_index_equals_one_shot_queries() {
             let pre = index.query_detailed(&q).unwrap();
             assert!(!one.regions.is_empty());
             assert_eq!(one, pre, "scoring {scoring:?}, category {c}");
+            assert_eq!(owned.query_detailed(&q).unwrap(), pre);
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&one.values), bits(&pre.values));
             assert_eq!(bits(&one.propagated.values), bits(&pre.propagated.values));
