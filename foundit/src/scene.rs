@@ -120,13 +120,11 @@ impl<T: memory::TextEncoder, S: memory::Segmenter> SceneGraph for MapScene<'_, T
                 .collect());
         }
         let e = self.text.encode_text(&q).map_err(err)?;
-        let index = match self.region_index.take() {
+        let index = match &mut self.region_index {
             Some(index) => index,
-            None => self.mapper.region_index(self.stats.clone()).map_err(err)?,
+            slot => slot.insert(self.mapper.region_index(self.stats.clone()).map_err(err)?),
         };
-        let found = index.query(&e).map_err(err);
-        self.region_index = Some(index);
-        let found = found?;
+        let found = index.query(&e).map_err(err)?;
         let g = self.mapper.places().graph();
         let mut ids = Vec::new();
         for (k, r) in found.iter().enumerate() {

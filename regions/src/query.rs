@@ -343,9 +343,7 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
     where
         G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
     {
-        let mut index = Self::unprepared(graph, Cow::Borrowed(place_stats), params)?;
-        index.confidence = index.propagated_confidence()?;
-        Ok(index)
+        Self::prepared(graph, Cow::Borrowed(place_stats), params)
     }
 
     /// [`RegionIndex::new`] owning `place_stats`.
@@ -357,12 +355,24 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
     where
         G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
     {
-        let mut index = RegionIndex::unprepared(graph, Cow::Owned(place_stats), params)?;
-        index.confidence = index.propagated_confidence()?;
+        RegionIndex::prepared(graph, Cow::Owned(place_stats), params)
+    }
+
+    /// [`RegionIndex::unprepared`] with `P kappa`.
+    fn prepared<G>(
+        graph: G,
+        place_stats: Cow<'a, [PlaceStat]>,
+        params: &Params,
+    ) -> Result<Self, RegionsError>
+    where
+        G: IntoNodeIdentifiers + IntoNeighbors + NodeIndexable<NodeId = N> + GraphProp,
+    {
+        let mut index = Self::unprepared(graph, place_stats, params)?;
+        index.confidence = confidence_of(&index.adj, &index.kappas, &index.params)?;
         Ok(index)
     }
 
-    /// [`RegionIndex::new`] without `P kappa` (see [`RegionIndex::propagated_confidence`]).
+    /// The checked adjacency and statistics, without `P kappa` (see [`confidence_of`]).
     fn unprepared<G>(
         graph: G,
         place_stats: Cow<'a, [PlaceStat]>,
@@ -416,11 +426,6 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
             params: *params,
             confidence: None,
         })
-    }
-
-    /// `P kappa` under [`Scoring::ConfidenceWeighted`] (`None` under [`Scoring::Kappa`]).
-    fn propagated_confidence(&self) -> Result<Option<Vec<f64>>, RegionsError> {
-        confidence_of(&self.adj, &self.kappas, &self.params)
     }
 
     /// The one-shot [`query_detailed`]: prepares the index and answers one query, propagating

@@ -134,9 +134,56 @@ fn maps_the_first_rooms_against_ground_truth() {
     let none = mapper.query_objects("surfboard", &text, &seg).unwrap();
     assert!(matches!(none.result, memory::QueryResult::NotPresent));
 
+    // Region queries of two rooms, one-shot on the mapper: the scene's prepared index must give
+    // the same regions (place centres, scores, centroids).
+    let room_names: Vec<String> = world
+        .rooms()
+        .iter()
+        .take(2)
+        .map(|r| r.name.clone())
+        .collect();
+    type Found = Vec<([f64; 3], f64, Vec<[f64; 3]>)>;
+    let expected: Vec<Found> = room_names
+        .iter()
+        .map(|name| {
+            let q = memory::normalize_query(name);
+            let e = memory::TextEncoder::encode_text(&text, &q).unwrap();
+            let g = mapper.places().graph();
+            mapper
+                .query_regions(&stats, &e)
+                .unwrap()
+                .iter()
+                .map(|r| {
+                    let c = r.places.iter().map(|n| {
+                        let p = g.node_weight(*n).unwrap().centre;
+                        [p.x, p.y, p.z]
+                    });
+                    (r.centroid, r.score, c.collect())
+                })
+                .collect()
+        })
+        .collect();
+    assert!(expected.iter().any(|r| !r.is_empty()), "some room is found");
+
     // The agent's tools over the map: the baseline grounds a step to that object, answers "none"
     // for an absent one, and the task's scene graph holds exactly what it queried.
     let mut scene = foundit::scene::MapScene::new(&mut mapper, &text, &seg).unwrap();
+    {
+        use agent::SceneGraph;
+        for (name, want) in room_names
+            .iter()
+            .zip(&expected)
+            .chain(room_names.iter().zip(&expected))
+        {
+            let got: Found = scene
+                .find_regions(name)
+                .unwrap()
+                .into_iter()
+                .map(|r| (r.centroid, r.score, r.places))
+                .collect();
+            assert_eq!(&got, want, "{name}");
+        }
+    }
     let task = agent::Task {
         id: "t".into(),
         description: "tidy up".into(),
