@@ -23,5 +23,5 @@ pub use factor::{
 pub use lie::{LieGroup, SE3, SL4, Sim3, Variable};
 pub use noise::{GaussianNoise, NoiseModel, RobustKernel};
 pub use optimizer::{LmParams, Method, Optimizer, Solution, Termination, optimize};
-pub use rigidity::{ShapeFactor, ShapeResidual, SimilarityPriorResidual};
+pub use rigidity::{ShapeFactor, ShapeResidual, SimilarityPriorResidual, between_noise};
 pub use values::{Key, Values};

@@ -19,7 +19,7 @@ use crate::error::{Error, Result};
 use crate::factor::{Factor, Residual};
 use crate::lie::SL4;
 use crate::linalg::{Real, c};
-use crate::noise::NoiseModel;
+use crate::noise::{GaussianNoise, NoiseModel};
 use crate::values::{Key, Values};
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix4, Vector3};
 use std::any::Any;
@@ -28,11 +28,19 @@ use std::any::Any;
 const UPPER: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
 
 /// The shape (non-similarity) part of a frame: `r(X) = [3C / tr(C) − I` (upper triangle, 6),
-/// `p / w` (3)`]`, with `C = (A/w)ᵀ(A/w)`; zero exactly when `X` is a similarity. For
-/// `X ≈ I + ε` the first block is `ε₃ + ε₃ᵀ − (2/3) tr(ε₃) I` (twice the symmetric traceless part of
-/// the linear block `ε₃`) and the second is the projective row, so sigmas of twice the expected
-/// affine distortion and of the expected projective entries make it the matching Gaussian prior.
-/// The projective block has units of 1 / length of the frame the matrix maps to.
+/// `p / w` (3)`]`, with `C = JᵀJ` and `J = (A − t pᵀ / w) / w` the Jacobian of the point map
+/// `x ↦ (A x + t) / (pᵀx + w)` at the frame's origin `x = 0`; zero exactly when `X` is a
+/// similarity. `J` (not `A / w`) makes the residual invariant to where the world puts the frame:
+/// for `X' = S X` with `S` a similarity, `J' = s R J` and `p'/w' = p/w`, so `r(S X) = r(X)`. With
+/// `A / w` a frame at distance `|t/w|` from the world origin would read `(t/w)(p/w)ᵀ` of its
+/// projective row as stretch and shear (a projective entry of 0.002 / m is a 1 % "stretch" 5 m
+/// away), and a prior on every submap of a walk would bend the world by where the submaps lie.
+/// For `X ≈ I + ε` the first block is `ε₃ + ε₃ᵀ − (2/3) tr(ε₃) I` (twice the symmetric traceless
+/// part of the linear block `ε₃`) and the second is the projective row, so sigmas of twice the
+/// expected affine distortion and of the expected projective entries make it the matching
+/// Gaussian prior. The projective block has units of 1 / length of the frame's own coordinates.
+/// The origin is the frame's reference point: a geometric foundation model's submap frame is its
+/// first camera, the part of the submap the model sees best.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ShapeResidual;
 
@@ -40,7 +48,9 @@ impl ShapeResidual {
     /// The residual of one matrix (the factor's residual, also usable directly).
     pub fn of<T: Real>(x: &Matrix4<T>) -> DVector<T> {
         let w = x[(3, 3)];
-        let a: Matrix3<T> = x.fixed_view::<3, 3>(0, 0).into_owned() / w;
+        let t: Vector3<T> = x.fixed_view::<3, 1>(0, 3).into_owned() / w;
+        let p: Vector3<T> = Vector3::new(x[(3, 0)], x[(3, 1)], x[(3, 2)]) / w;
+        let a: Matrix3<T> = x.fixed_view::<3, 3>(0, 0).into_owned() / w - t * p.transpose();
         let cm = a.transpose() * a;
         let tr = cm.trace();
         let mut r = DVector::zeros(9);
@@ -67,9 +77,10 @@ impl Residual<SL4> for ShapeResidual {
 /// [`ShapeResidual`] on one SL(4) variable as a [`Factor`] with its Jacobian in closed form
 /// (what a pose graph with a shape factor on every node evaluates at each iteration; the
 /// dual-number [`crate::AutoFactor`] of the same residual takes 15 passes). With
-/// `dX = X hat(e_k)` (both of the crate's charts, to first order), `A = X₃/w`, `C = AᵀA`,
-/// `τ = tr C`: `dA = (dX₃ − A dw)/w`, `dC = dAᵀA + AᵀdA`,
-/// `d(3C/τ) = 3 dC/τ − 3C tr(dC)/τ²` and `d(p/w) = (dp − (p/w) dw)/w`.
+/// `dX = X hat(e_k)` (both of the crate's charts, to first order), `A = X₃/w`, `τ' = t/w`,
+/// `π = p/w`, `J = A − τ'πᵀ`, `C = JᵀJ`, `τ = tr C`: `dA = (dX₃ − A dw)/w`,
+/// `dτ' = (dt − τ' dw)/w`, `dπ = (dp − π dw)/w`, `dJ = dA − dτ' πᵀ − τ' dπᵀ`,
+/// `dC = dJᵀJ + JᵀdJ` and `d(3C/τ) = 3 dC/τ − 3C tr(dC)/τ²`.
 pub struct ShapeFactor {
     keys: [u64; 1],
     noise: NoiseModel,
@@ -114,10 +125,12 @@ impl Factor for ShapeFactor {
     fn linearize(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>)> {
         let x = values.get_id::<SL4>(self.keys[0])?.matrix();
         let w = x[(3, 3)];
-        let a: Matrix3<f64> = x.fixed_view::<3, 3>(0, 0) / w;
+        let a0: Matrix3<f64> = x.fixed_view::<3, 3>(0, 0) / w;
+        let t: Vector3<f64> = x.fixed_view::<3, 1>(0, 3) / w;
+        let p = Vector3::new(x[(3, 0)], x[(3, 1)], x[(3, 2)]) / w;
+        let a = a0 - t * p.transpose();
         let cm = a.transpose() * a;
         let tr = cm.trace();
-        let p = Vector3::new(x[(3, 0)], x[(3, 1)], x[(3, 2)]) / w;
         let mut j = DMatrix::zeros(9, 15);
         let mut e = [0.0f64; 15];
         for k in 0..15 {
@@ -125,7 +138,10 @@ impl Factor for ShapeFactor {
             e[k] = 1.0;
             let dx = x * SL4::hat4(&e);
             let dw = dx[(3, 3)];
-            let da: Matrix3<f64> = (dx.fixed_view::<3, 3>(0, 0) - a * dw) / w;
+            let da0: Matrix3<f64> = (dx.fixed_view::<3, 3>(0, 0) - a0 * dw) / w;
+            let dt: Vector3<f64> = (dx.fixed_view::<3, 1>(0, 3) - t * dw) / w;
+            let dp = (Vector3::new(dx[(3, 0)], dx[(3, 1)], dx[(3, 2)]) - p * dw) / w;
+            let da = da0 - dt * p.transpose() - t * dp.transpose();
             let dc = da.transpose() * a + a.transpose() * da;
             let dtr = dc.trace();
             let dr = dc * (3.0 / tr) - cm * (3.0 * dtr / (tr * tr));
@@ -133,7 +149,7 @@ impl Factor for ShapeFactor {
                 j[(row, k)] = dr[(i, jj)];
             }
             for m in 0..3 {
-                j[(6 + m, k)] = (dx[(3, m)] - p[m] * dw) / w;
+                j[(6 + m, k)] = dp[m];
             }
         }
         Ok((ShapeResidual::of(x), vec![j]))
@@ -184,6 +200,51 @@ impl Residual<SL4> for SimilarityPriorResidual {
     }
 }
 
+/// Noise of a between factor on SL(4) frames whose **relative shape is measured more precisely
+/// than their relative similarity**: `sigma_similarity` on the 7 similarity coordinates (rotation,
+/// translation, isotropic scale) and `sigma_shape` on the 8 shape ones (5 anisotropic stretch and
+/// shear, 3 projective) of the residual `E − I`, `E = Z⁻¹ X_i⁻¹ X_j` ([`SL4::chart_between_residual`]).
+///
+/// Submaps of a geometric foundation model chained on a shared frame (VGGT-SLAM 2.0) are such a
+/// case: the frame's projective camera in each submap carries that submap's distortion, so the
+/// relative shape comes out exact, while the relative pose carries the drift of the camera poses
+/// and the scale carries the depth-ratio noise. An isotropic sigma (VGGT-SLAM: 0.05 on all 15)
+/// lets each submap's weak [`ShapeFactor`] pull its shape away from what the chain measured.
+///
+/// In the basis of [`SL4`] (`ξ`), `hat ξ = E − I` has rotation `ξ₀, ξ₁, ξ₃` (pairs 12, 13, 23),
+/// scale `ξ₁₄`, stretch and shear `ξ₆, ξ₇, ξ₉, ξ₁₂, ξ₁₃`; the pairs `(i, 4)` mix translation and
+/// projective entries: with rotation coefficient `a` and shear coefficient `b` of one pair,
+/// `t_i = (a + b)/√2` and `p_i = (b − a)/√2`, an orthogonal change of coordinates. The
+/// information is `Tᵀ diag(σ⁻²) T` for that change `T`: diagonal on the unmixed coordinates, and
+/// per pair the 2x2 block `½ [[u + v, u − v], [u − v, u + v]]` with `u = σ_sim⁻²`, `v = σ_shape⁻²`.
+/// Equal sigmas give the isotropic model.
+///
+/// # Errors
+/// [`Error::Noise`] if a sigma is not positive and finite.
+pub fn between_noise(sigma_similarity: f64, sigma_shape: f64) -> Result<GaussianNoise> {
+    for s in [sigma_similarity, sigma_shape] {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(Error::Noise(format!("sigma {s} is not positive")));
+        }
+    }
+    let (u, v) = (sigma_similarity.powi(-2), sigma_shape.powi(-2));
+    let mut info = DMatrix::zeros(15, 15);
+    for k in [0, 1, 3, 14] {
+        info[(k, k)] = u;
+    }
+    for k in [6, 7, 9, 12, 13] {
+        info[(k, k)] = v;
+    }
+    // (rotation, shear) coefficients of the pairs 14, 24, 34
+    for (a, b) in [(2, 8), (4, 10), (5, 11)] {
+        info[(a, a)] = 0.5 * (u + v);
+        info[(b, b)] = 0.5 * (u + v);
+        info[(a, b)] = 0.5 * (u - v);
+        info[(b, a)] = 0.5 * (u - v);
+    }
+    GaussianNoise::from_information(&info)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -219,6 +280,35 @@ mod tests {
         proj[(3, 2)] = 0.003;
         let r = ShapeResidual::of(&(m * proj));
         assert!(r.rows(6, 3).norm() > 1e-3, "{r}");
+    }
+
+    #[test]
+    fn shape_residual_does_not_depend_on_where_the_world_puts_the_frame() {
+        // a frame with all shape components, placed by similarities far from the origin: the
+        // residual is the frame's own (with A / w in place of the Jacobian at the origin the
+        // projective row times the placement's translation read as stretch: checked below)
+        let d: Matrix4<f64> = Matrix4::new(
+            1.01, 0.004, -0.003, 0.02, 0.002, 0.995, 0.006, -0.01, -0.001, 0.003, 0.998, 0.03,
+            0.002, -0.0015, 0.001, 1.0,
+        );
+        let d = d / d.determinant().powf(0.25);
+        let r0 = ShapeResidual::of(&d);
+        for (sc, t) in [
+            (1.0, Vector3::new(6.0, -4.0, 0.9)),
+            (0.6, Vector3::new(-12.0, 3.0, 2.0)),
+            (1.5, Vector3::new(0.0, 25.0, -1.0)),
+        ] {
+            let placed = similarity(sc, Vector3::new(0.2, 0.1, 1.0), 1.3, t) * d;
+            let r = ShapeResidual::of(&placed);
+            assert!((&r - &r0).norm() < 1e-12 * (1.0 + r0.norm()), "{r} vs {r0}");
+            // the linear block alone would see the placement
+            let w = placed[(3, 3)];
+            let a: Matrix3<f64> = placed.fixed_view::<3, 3>(0, 0) / w;
+            let cm = a.transpose() * a;
+            let naive = (cm * (3.0 / cm.trace()) - Matrix3::identity()).norm();
+            let own = r0.rows(0, 6).norm();
+            assert!((naive - own).abs() > 0.2 * own, "{naive} vs {own}");
+        }
     }
 
     #[test]
