@@ -63,8 +63,29 @@ impl Default for SubmapConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GraphConfig {
-    /// Sigma of every coordinate of a between factor (VGGT-SLAM: 0.05).
+    /// Sigma of every coordinate of a between factor (VGGT-SLAM: 0.05), or of its 7 similarity
+    /// coordinates when [`Self::between_shape_sigma`] is set.
     pub between_sigma: f64,
+    /// Sigma of the 8 shape coordinates (stretch, shear, projective) of the between factors,
+    /// consecutive and loop closures (`sl4_graph::between_noise`); 0 = `between_sigma` on all 15.
+    ///
+    /// A chained submap's shape relative to its predecessor is exact (each submap's projective
+    /// camera of the shared frame carries that submap's distortion); its pose carries the
+    /// model's drift. With the isotropic 0.05 each submap's shape prior
+    /// ([`Self::shape_sigma_affine`]) bent it towards a similarity against the chain: on `foundit
+    /// demo` the local shape of the map at the keyframes (stretch and shear of the estimated
+    /// `world_from_camera` times the true `camera_from_world`, at the camera) varied by 17e-3 to
+    /// 19e-3 rms over the keyframes of seeds 0 / 1 / 2, and by 1.8e-3 to 2.2e-3 with 0.002; what
+    /// is left is the world's common shape, the mean of the submaps' distortions (3e-3 to 8e-3).
+    /// The lateral error of small objects' surface points seen from within 3.5 m went 1.96 /
+    /// 2.36 / 1.39 cm rms -> 1.71 / 1.11 / 1.27; object IoU 0.255 / 0.281 / 0.281 -> 0.273 /
+    /// 0.305 / 0.303, strict recall of the objects other than the washers 0.864 / 0.889 / 0.871
+    /// -> 0.877 / 0.917 / 0.914 (the 45 washers, 1 cm strict tolerance, moved with the world's
+    /// common shape: 0.444 / 0.111 / 0.667 -> 0.711 / 0.378 / 0.089); ATE 1.96 / 1.58 / 1.63 ->
+    /// 1.83 / 1.32 / 1.20 cm; rooms and paths held. All 15 at 0.002 left a local spread of
+    /// 9e-3 and stiffened the chain's poses against loop closures. Our choice: 0.002
+    /// (VGGT-SLAM has no such split).
+    pub between_shape_sigma: f64,
     /// Sigma of the prior on the first submap (VGGT-SLAM: 1e-6).
     pub prior_sigma: f64,
     /// Huber threshold (whitened units) on loop-closure factors.
@@ -120,10 +141,19 @@ pub enum AlignmentMethod {
     Homography,
 }
 
+impl GraphConfig {
+    /// [`Self::between_shape_sigma`] as the between factors take it (`None` when 0; a negative or
+    /// non-finite value reaches `sl4_graph::between_noise`, which rejects it).
+    pub fn shape_sigma(&self) -> Option<f64> {
+        (self.between_shape_sigma != 0.0).then_some(self.between_shape_sigma)
+    }
+}
+
 impl Default for GraphConfig {
     fn default() -> Self {
         Self {
             between_sigma: 0.05,
+            between_shape_sigma: 0.002,
             prior_sigma: 1e-6,
             loop_huber: 1.345,
             max_iterations: 30,

@@ -222,8 +222,11 @@ pub enum SavedFactor {
         to: usize,
         /// Measured relative transform (row-major 4x4, det 1).
         measured: [f64; 16],
-        /// Isotropic sigma.
+        /// Sigma (of the similarity coordinates when `shape_sigma` is given, else of all 15).
         sigma: f64,
+        /// Sigma of the 8 shape coordinates (`sl4_graph::between_noise`); `None` = `sigma`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        shape_sigma: Option<f64>,
         /// Huber threshold (whitened units) for loop closures; `None` = Gaussian.
         huber: Option<f64>,
     },
@@ -1218,6 +1221,7 @@ impl Mapper {
                 to: s,
                 measured: row_major(measured.matrix()),
                 sigma: self.config.graph.between_sigma,
+                shape_sigma: self.config.graph.shape_sigma(),
                 huber: None,
             }
         };
@@ -1452,6 +1456,7 @@ impl Mapper {
             to: cand.new.submap,
             measured: row_major(measured.matrix()),
             sigma: self.config.graph.between_sigma,
+            shape_sigma: self.config.graph.shape_sigma(),
             huber: Some(self.config.graph.loop_huber),
         };
         add_factor(&mut self.graph, &factor, self.submaps.len())?;
@@ -1888,6 +1893,7 @@ fn add_factor(graph: &mut FactorGraph, f: &SavedFactor, submaps: usize) -> Resul
             to,
             measured,
             sigma,
+            shape_sigma,
             huber,
         } => {
             if *from >= submaps || *to >= submaps || from == to {
@@ -1895,7 +1901,10 @@ fn add_factor(graph: &mut FactorGraph, f: &SavedFactor, submaps: usize) -> Resul
                     "between factor {from} -> {to} with {submaps} submaps"
                 )));
             }
-            let noise = GaussianNoise::isotropic(15, *sigma)?;
+            let noise = match shape_sigma {
+                Some(shape) => sl4_graph::between_noise(*sigma, *shape)?,
+                None => GaussianNoise::isotropic(15, *sigma)?,
+            };
             let model = match huber {
                 Some(k) => NoiseModel::robust(noise, sl4_graph::RobustKernel::Huber(*k)),
                 None => NoiseModel::gaussian(noise),
