@@ -335,6 +335,49 @@ fn an_object_cut_off_by_the_image_border_is_segmented_again_from_a_view_that_hol
 }
 
 #[test]
+fn a_view_that_holds_a_cut_off_instance_whole_is_segmented_though_it_also_shows_a_seen_one() {
+    // the wardrobe of the test above and a small cabinet of the same query in front of it, both
+    // seen by the close view (the cabinet whole, the wardrobe cut off) and by the far view from
+    // the same side: that the far view shows the cabinet again must not hide that it shows the
+    // wardrobe whole
+    let wd = b("wardrobe", [-0.5, 0.0, 0.0], [0.5, 0.6, 2.0]);
+    let small = b("wardrobe", [0.1, -0.3, 0.8], [0.3, -0.15, 1.0]);
+    let w = TestWorld {
+        boxes: vec![wd.clone(), small.clone()],
+    };
+    let views = [
+        ([0.0, -1.0, 0.9], [0.0, 0.0, 0.9]),
+        ([0.0, -6.0, 0.9], [0.0, 0.0, 1.0]),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = QueryConfig {
+        novel_surface_fraction: 2.0,
+        ..QueryConfig::default()
+    };
+    let mem = memory_of(dir.path(), &w, &views, 0.0, cfg);
+    let s = seg(&w);
+    let (r, stats) = mem.resolve("wardrobe", &[(0, 0.9), (1, 0.8)], &s).unwrap();
+    assert_eq!((stats.segmenter_calls, stats.revisits), (2, 1), "{stats:?}");
+    let found = r.instances();
+    assert_eq!(found.len(), 2, "{stats:?}");
+    let g = gt_box(&wd);
+    // the wardrobe's instance: centred on it across the view (seen from one side, its depth is
+    // its front face)
+    let tall = found
+        .iter()
+        .find(|f| (f.bbox.center.x - g.center.x).abs() < 0.1 && f.bbox.extents.max() > 0.5)
+        .expect("the wardrobe");
+    assert!(!tall.truncated());
+    assert!(
+        (tall.bbox.extents.max() - 2.0).abs() < 0.1,
+        "{:?}",
+        tall.bbox.extents
+    );
+    let gs = gt_box(&small);
+    assert!(found.iter().any(|f| f.bbox.iou(&gs) > 0.1));
+}
+
+#[test]
 fn instances_beyond_the_first_views_border_are_found_from_a_view_that_also_shows_found_ones() {
     // nine 6 cm washers in a row on a wall, 0.3 m apart; view A (1.5 m from the wall, half field
     // of view 29 degrees: x in [-0.83, 0.83]) shows the first five, view B (x in [0.47, 2.13])
