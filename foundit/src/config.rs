@@ -82,9 +82,10 @@ pub struct GraphConfig {
     /// 0.305 / 0.303, strict recall of the objects other than the washers 0.864 / 0.889 / 0.871
     /// -> 0.877 / 0.917 / 0.914 (the 45 washers, 1 cm strict tolerance, moved with the world's
     /// common shape: 0.444 / 0.111 / 0.667 -> 0.711 / 0.378 / 0.089); ATE 1.96 / 1.58 / 1.63 ->
-    /// 1.83 / 1.32 / 1.20 cm; rooms and paths held. All 15 at 0.002 left a local spread of
-    /// 9e-3 and stiffened the chain's poses against loop closures. Our choice: 0.002
-    /// (VGGT-SLAM has no such split).
+    /// 1.83 / 1.32 / 1.20 cm; rooms and paths held. All 15 at 0.002 (`between_sigma`, measured
+    /// before `sl4_graph::ShapeResidual` took the shape at the frame origin) also stiffens the
+    /// poses against loop closures: seed 2's lateral error went 1.28 -> 1.56 cm rms. Our choice:
+    /// 0.002 (VGGT-SLAM has no such split).
     pub between_shape_sigma: f64,
     /// Sigma of the prior on the first submap (VGGT-SLAM: 1e-6).
     pub prior_sigma: f64,

@@ -104,17 +104,19 @@ pub struct QueryConfig {
     /// A candidate whose frustum sees a mapped instance is skipped (the paper's rule) only when
     /// it looks at the instance within this angle of a direction the instance was already seen
     /// from (camera centre to box centre); from a new side it goes to the segmenter, and its mask
-    /// fuses with the instance. With several instances in view, one seen from a new side (or
-    /// shown whole, [`Self::truncated_margin`]) is enough: the others seen before do not hide
-    /// it. Seed 1 of `foundit demo`: the view that found 36 of the heart's 45 washers cut the
-    /// others off, and the view that held all 45 was skipped for showing the 36. On the demo's
-    /// seeds 0 / 1 / 2 (same maps) weak recall went 0.913 / 0.855 / 0.930 -> 0.921 / 0.966 /
-    /// 0.939 and strict recall 0.889 / 0.607 / 0.591 -> 0.817 / 0.709 / 0.591 (the washers fused
-    /// over two submaps moved across their 1 cm strict tolerance), for 2 % more segmenter calls. One view shows one side: on the sim's apartment, boxes of
+    /// fuses with the instance. One view shows one side: on the sim's apartment, boxes of
     /// fridges, stoves and wardrobes seen once were a few centimetres deep instead of 0.6 to 1 m,
     /// and their strict recall failed on that. 180 restores the paper's rule. Our choice: 40;
     /// with ground-truth poses and depth (example `gt_world`) 60 gave IoU 0.589 / 0.378 on seeds
     /// 0 / 1 in 685 / 600 calls, 40 gave 0.602 / 0.389 in 696 / 608.
+    ///
+    /// With several instances in view, one seen from a new side (or shown whole,
+    /// [`Self::truncated_margin`]) is enough: the others seen before do not hide it. Seed 1 of
+    /// `foundit demo`: the view that found 36 of the heart's 45 washers cut the others off, and
+    /// the view that held all 45 was skipped for showing the 36. On the demo's seeds 0 / 1 / 2
+    /// (same maps) weak recall went 0.913 / 0.855 / 0.930 -> 0.921 / 0.966 / 0.939 and strict
+    /// recall 0.889 / 0.607 / 0.591 -> 0.817 / 0.709 / 0.591 (the washers fused over two
+    /// submaps moved across their 1 cm strict tolerance), for 2 % more segmenter calls.
     pub revisit_angle_deg: f64,
     /// A candidate that sees a mapped instance from a side it was seen from is still segmented
     /// when every mask of the instance touched the image border (the views cut it off) and all

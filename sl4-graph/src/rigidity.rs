@@ -203,7 +203,8 @@ impl Residual<SL4> for SimilarityPriorResidual {
 /// Noise of a between factor on SL(4) frames whose **relative shape is measured more precisely
 /// than their relative similarity**: `sigma_similarity` on the 7 similarity coordinates (rotation,
 /// translation, isotropic scale) and `sigma_shape` on the 8 shape ones (5 anisotropic stretch and
-/// shear, 3 projective) of the residual `E − I`, `E = Z⁻¹ X_i⁻¹ X_j` ([`SL4::chart_between_residual`]).
+/// shear, 3 projective) of the residual `E − I`, `E = Z⁻¹ X_i⁻¹ X_j`
+/// ([`SL4::chart_between_residual`]).
 ///
 /// Submaps of a geometric foundation model chained on a shared frame (VGGT-SLAM 2.0) are such a
 /// case: the frame's projective camera in each submap carries that submap's distortion, so the

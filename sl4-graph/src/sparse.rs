@@ -184,7 +184,7 @@ impl BlockPattern {
         Ok(())
     }
 
-    /// Base slot of block pair `(i, j)` for [`BlockPattern::add_block_at`] (`None` if absent).
+    /// Base slot of block pair `(i, j)` for [`BlockPattern::add_jtj_at`] (`None` if absent).
     pub fn pair_slot(&self, bi: usize, bj: usize) -> Option<usize> {
         let key = if bi <= bj { (bi, bj) } else { (bj, bi) };
         self.pair_base.get(&key).copied()
