@@ -222,6 +222,22 @@ fn benches(c: &mut Criterion) {
             ))
         })
     });
+    // the same with `foundit`'s cloud settings: plane depth over a 9 x 9 window
+    let plane = CloudParams {
+        plane_depth: true,
+        depth_edge_window: 4,
+        ..params
+    };
+    c.bench_function("segmented_keyframe_total_640x480_plane_depth_9x9", |b| {
+        b.iter(|| {
+            let cl = backproject_mask(&mask, &depth, Some(&conf), 1.0, &kk, &pose, &plane).unwrap();
+            black_box(OrientedBox::fit(
+                &cl.world,
+                BoxFit::MinVolume,
+                &Vector3::z(),
+            ))
+        })
+    });
     // disk loads of a 640x480 keyframe (image PNG + raw depth), reported separately
     let d2 = tempfile::tempdir().unwrap();
     let mut s2 = KeyframeStore::create(d2.path(), 8).unwrap();

@@ -73,7 +73,10 @@ pub struct CloudParams {
     /// window ([`Self::depth_edge_window`] 4) and `foundit`'s deeper walk (0.7 of the best, 40
     /// empty calls): ground-truth poses and noisy depth (`gt_world --noisy`, seed 0) IoU 0.332 ->
     /// 0.442, strict recall 0.929 -> 0.913; `foundit demo` seed 0 IoU 0.260 -> 0.334, strict
-    /// recall 0.865 -> 0.825.
+    /// recall 0.865 -> 0.825. Once the map's local shape held (split between-factor noise in
+    /// `foundit`, lateral error of small objects 1.1 to 1.7 cm), the trade turned: `foundit`
+    /// turns it on with the 9 x 9 window and a 3 cm box floor (its `Config` docs give the
+    /// measurements; IoU and strict recall rise on all three demo seeds).
     pub plane_depth: bool,
 }
 
@@ -270,8 +273,34 @@ pub fn backproject_mask(
     } else {
         Vec::new()
     };
-    let mut window: Vec<(f64, f64, f64)> = Vec::with_capacity((2 * win + 1) * (2 * win + 1));
-    let mut wd: Vec<f32> = Vec::with_capacity(window.capacity());
+    // the plane fit's sums by row prefix: entry `v * (cw + 1) + u` holds, over the usable pixels
+    // `x < u` of crop row `v`, [count, sum x, sum x^2, sum z, sum x z] with `z = 1/d`; a window
+    // row's sums are then two lookups (computed once per crop, not once per window)
+    let pre: Vec<[f64; 5]> = if edge_on && params.plane_depth {
+        let mut pre = vec![[0.0; 5]; ch * (cw + 1)];
+        for cv in 0..ch {
+            let mut acc = [0.0f64; 5];
+            let base = cv * (cw + 1);
+            for cu in 0..cw {
+                let d = ud[cv * cw + cu];
+                if d.is_finite() {
+                    let (x, z) = (cu as f64, 1.0 / f64::from(d));
+                    acc[0] += 1.0;
+                    acc[1] += x;
+                    acc[2] += x * x;
+                    acc[3] += z;
+                    acc[4] += x * z;
+                }
+                pre[base + cu + 1] = acc;
+            }
+        }
+        pre
+    } else {
+        Vec::new()
+    };
+    // the window's depths as bit patterns: positive finite f32 order as their bits do, and
+    // integer selection is faster than a float comparator
+    let mut wd: Vec<u32> = Vec::with_capacity((2 * win + 1) * (2 * win + 1));
     for cv in (0..ch).step_by(stride) {
         for cu in (0..cw).step_by(stride) {
             if !usable(cu, cv) {
@@ -279,55 +308,95 @@ pub fn backproject_mask(
             }
             let mut d = depth.data[(cv + v0) * wu + cu + u0];
             if edge_on {
-                window.clear();
-                wd.clear();
-                for wv in cv.saturating_sub(win)..(cv + win + 1).min(ch) {
-                    let row = &ud[wv * cw..(wv + 1) * cw];
-                    for (x, &dd) in row
-                        .iter()
-                        .enumerate()
-                        .take((cu + win + 1).min(cw))
-                        .skip(cu.saturating_sub(win))
-                    {
-                        if dd.is_finite() {
-                            // pixel offsets only for the plane fit
-                            if params.plane_depth {
-                                window.push((
-                                    x as f64 - cu as f64,
-                                    wv as f64 - cv as f64,
-                                    f64::from(dd),
-                                ));
-                            }
-                            wd.push(dd);
-                        }
+                // first pass: the range and count of the window's depths (NaN = not usable;
+                // f32::min / max skip it) and the plane sums over all of them
+                let (wv0, wv1) = (cv.saturating_sub(win), (cv + win + 1).min(ch));
+                let (wu0, wu1) = (cu.saturating_sub(win), (cu + win + 1).min(cw));
+                let rows = || (wv0..wv1).map(|wv| &ud[wv * cw + wu0..wv * cw + wu1]);
+                let (mut lo, mut hi, mut cnt) = (f32::INFINITY, f32::NEG_INFINITY, 0usize);
+                for row in rows() {
+                    for &dd in row {
+                        lo = lo.min(dd);
+                        hi = hi.max(dd);
+                        cnt += usize::from(dd.is_finite());
                     }
                 }
-                // median depth of the usable mask pixels around it; a window whose depths
-                // all lie within tol of their minimum needs no median: the test passes, and
-                // every pixel enters the plane fit
-                let (lo, hi) = wd.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |a, &x| {
-                    (a.0.min(x), a.1.max(x))
-                });
-                let smooth = f64::from(hi - lo) <= tol * f64::from(lo);
+                let mut sums = PlaneSums::default();
+                if params.plane_depth {
+                    let c = cu as f64;
+                    for wv in wv0..wv1 {
+                        // the row's sums in x, shifted to du = x - cu, then by its dv
+                        let (a, b) = (pre[wv * (cw + 1) + wu0], pre[wv * (cw + 1) + wu1]);
+                        let [n, sx, sxx, z, xz] = std::array::from_fn(|k| b[k] - a[k]);
+                        sums.add_row(
+                            wv as f64 - cv as f64,
+                            n,
+                            sx - n * c,
+                            sxx - 2.0 * c * sx + n * c * c,
+                            z,
+                            xz - c * z,
+                        );
+                    }
+                }
+                // median depth `m` of the usable mask pixels around it. A window whose depths
+                // all pass the test needs no median: that holds when they lie within tol of
+                // their minimum, or (1 % depth noise over 9 x 9 pixels spans about tol) exactly
+                // when `hi / (1 + tol) <= m <= lo / (1 - tol)`, which two counts decide: the
+                // median (sorted index `cnt / 2`) is >= a iff at most `cnt / 2` depths lie below
+                // a, and <= b iff fewer than `cnt - cnt / 2` lie above b. Every pixel then enters
+                // the plane fit.
+                let smooth = tol <= 0.0
+                    || f64::from(hi - lo) <= tol * f64::from(lo)
+                    || (tol < 1.0 && {
+                        let a = f64::from(hi) / (1.0 + tol);
+                        let b = f64::from(lo) / (1.0 - tol);
+                        a <= b && {
+                            let (mut below, mut above) = (0usize, 0usize);
+                            for row in rows() {
+                                for &x in row {
+                                    // NaN compares false: not counted
+                                    let x = f64::from(x);
+                                    below += usize::from(x < a);
+                                    above += usize::from(x > b);
+                                }
+                            }
+                            below <= cnt / 2 && above < cnt - cnt / 2
+                        }
+                    });
+                if !smooth {
+                    wd.clear();
+                    for row in rows() {
+                        wd.extend(row.iter().filter(|x| x.is_finite()).map(|x| x.to_bits()));
+                    }
+                }
                 let (m, tol_m) = if smooth {
                     (f64::from(d), f64::INFINITY)
                 } else {
                     let mid = wd.len() / 2;
-                    let m = f64::from(*wd.select_nth_unstable_by(mid, f32::total_cmp).1);
+                    let m = f64::from(f32::from_bits(*wd.select_nth_unstable(mid).1));
                     (m, if tol > 0.0 { tol * m } else { f64::INFINITY })
                 };
                 if (f64::from(d) - m).abs() > tol_m {
                     continue;
                 }
-                if params.plane_depth
-                    && let Some(f) = plane_depth(
-                        window
-                            .iter()
-                            .copied()
-                            .filter(|&(_, _, dd)| (dd - m).abs() <= tol_m),
-                    )
-                {
-                    d = f as f32;
+                if params.plane_depth {
+                    if !smooth {
+                        // the pixels that fail the same test leave the sums (usually none: a
+                        // window rarely straddles an edge, but noise alone spans tol)
+                        for wv in wv0..wv1 {
+                            let row = wv * cw;
+                            let dv = wv as f64 - cv as f64;
+                            for x in wu0..wu1 {
+                                let dd = ud[row + x];
+                                if dd.is_finite() && (f64::from(dd) - m).abs() > tol_m {
+                                    sums.remove(x as f64 - cu as f64, dv, 1.0 / f64::from(dd));
+                                }
+                            }
+                        }
+                    }
+                    if let Some(f) = sums.centre_depth() {
+                        d = f as f32;
+                    }
                 }
             }
             let (u, v) = ((cu + u0) as u32, (cv + v0) as u32);
@@ -369,40 +438,82 @@ pub fn backproject_mask(
     Ok(cloud)
 }
 
-/// Depth at the window centre (`du = dv = 0`) of the plane `1/d = a + b du + c dv` fitted by
-/// least squares to `(du, dv, d)` samples; `None` with fewer than 6 of them, a near-singular
-/// system or a non-positive result.
-fn plane_depth(samples: impl Iterator<Item = (f64, f64, f64)>) -> Option<f64> {
-    // normal equations of [1 du dv] x = 1/d
-    let (mut n, mut su, mut sv, mut suu, mut svv, mut suv) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
-    let (mut r0, mut ru, mut rv) = (0.0f64, 0.0, 0.0);
-    for (du, dv, d) in samples {
-        if !(d > 0.0) {
-            continue;
+/// Least-squares sums of the plane `1/d = a + b du + c dv` over window samples `(du, dv, 1/d)`.
+#[derive(Default, Clone, Copy)]
+struct PlaneSums {
+    n: f64,
+    su: f64,
+    sv: f64,
+    suu: f64,
+    svv: f64,
+    suv: f64,
+    r0: f64,
+    ru: f64,
+    rv: f64,
+}
+
+impl PlaneSums {
+    /// Adds the sums of one window row at offset `dv`: its sample count `n`, `sum du`,
+    /// `sum du^2`, `sum z` and `sum du z`.
+    #[inline]
+    fn add_row(&mut self, dv: f64, n: f64, su: f64, suu: f64, z: f64, uz: f64) {
+        self.n += n;
+        self.su += su;
+        self.sv += dv * n;
+        self.suu += suu;
+        self.svv += dv * dv * n;
+        self.suv += dv * su;
+        self.r0 += z;
+        self.ru += uz;
+        self.rv += dv * z;
+    }
+
+    /// Takes back a sample at pixel offset `(du, dv)` with inverse depth `z` (ignored unless
+    /// `z > 0` and finite) that [`Self::add_row`] counted.
+    #[inline]
+    fn remove(&mut self, du: f64, dv: f64, z: f64) {
+        if !(z > 0.0 && z.is_finite()) {
+            return;
         }
-        let z = 1.0 / d;
-        n += 1.0;
-        su += du;
-        sv += dv;
-        suu += du * du;
-        svv += dv * dv;
-        suv += du * dv;
-        r0 += z;
-        ru += du * z;
-        rv += dv * z;
+        self.n -= 1.0;
+        self.su -= du;
+        self.sv -= dv;
+        self.suu -= du * du;
+        self.svv -= dv * dv;
+        self.suv -= du * dv;
+        self.r0 -= z;
+        self.ru -= du * z;
+        self.rv -= dv * z;
     }
-    if n < 6.0 {
-        return None;
+
+    /// Depth of the fitted plane at the window centre (`du = dv = 0`); `None` with fewer than 6
+    /// samples, a near-singular system or a non-positive result.
+    fn centre_depth(&self) -> Option<f64> {
+        let &Self {
+            n,
+            su,
+            sv,
+            suu,
+            svv,
+            suv,
+            r0,
+            ru,
+            rv,
+        } = self;
+        if n < 6.0 {
+            return None;
+        }
+        // Cramer's rule for the first unknown of the symmetric normal equations
+        let det =
+            n * (suu * svv - suv * suv) - su * (su * svv - suv * sv) + sv * (su * suv - suu * sv);
+        if !(det.abs() > 1e-9 * n * n * n) {
+            return None;
+        }
+        let inv = (r0 * (suu * svv - suv * suv) - su * (ru * svv - suv * rv)
+            + sv * (ru * suv - suu * rv))
+            / det;
+        (inv > 0.0 && inv.is_finite()).then(|| 1.0 / inv)
     }
-    // Cramer's rule for the first unknown of the symmetric system
-    let det = n * (suu * svv - suv * suv) - su * (su * svv - suv * sv) + sv * (su * suv - suu * sv);
-    if !(det.abs() > 1e-9 * n * n * n) {
-        return None;
-    }
-    let inv = (r0 * (suu * svv - suv * suv) - su * (ru * svv - suv * rv)
-        + sv * (ru * suv - suu * rv))
-        / det;
-    (inv > 0.0 && inv.is_finite()).then(|| 1.0 / inv)
 }
 
 /// Statistical then small-cluster outlier removal; `spacing` is the typical distance between

@@ -349,3 +349,100 @@ fn plane_depth_removes_per_pixel_noise_of_a_slanted_plane() {
     let (mean_fit, _) = err(&run(&noisy, &p));
     assert!(mean_fit < 0.5 * mean_raw, "{mean_fit} vs {mean_raw}");
 }
+
+/// The plane depth against a direct reference: for every sampled pixel, the median `m` of the
+/// usable depths in its `(2w+1)^2` window (sorted, index `len / 2`), the pixel dropped when
+/// `|d - m| > tol m`, else the depth at the window centre of the least-squares plane
+/// `1/d = a + b du + c dv` through the window pixels within `tol m` of `m`, solved by SVD. On
+/// noisy depth across a step edge with scattered flying pixels (so that the exact shortcuts, the
+/// median and the removal of the pixels that fail the test all run), to 1e-6 relative.
+#[test]
+fn plane_depth_matches_a_direct_least_squares_reference_across_a_step() {
+    use nalgebra::{DMatrix, DVector};
+    use rand::{RngExt, SeedableRng};
+    let k = intr(PixelCentre::Integer);
+    let (w, h) = (64usize, 48usize);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let mut depth = vec![f32::NAN; w * h];
+    for v in 0..h {
+        for u in 0..w {
+            // a slanted plane, a 20 % step at u = 30, noise uniform in +-4 % (a window spans
+            // about the test's 5 %, so the exact shortcut decides and some pixels fail)
+            let base = if u < 30 { 2.0 } else { 2.4 } + 0.004 * u as f64 - 0.003 * v as f64;
+            let e: f64 = rng.random::<f64>() * 2.0 - 1.0;
+            depth[v * w + u] = (base * (1.0 + 0.04 * e)) as f32;
+            // and scattered flying pixels, which the median test drops
+            if (v * w + u) % 37 == 0 {
+                depth[v * w + u] = 3.0;
+            }
+        }
+    }
+    let mask = full_mask();
+    let p = CloudParams {
+        plane_depth: true,
+        depth_edge_window: 4,
+        sor_neighbours: 1_000_000, // no outlier removal: every sampled pixel is compared
+        ..CloudParams::default()
+    };
+    let img = FloatImage::new(64, 48, depth.clone()).unwrap();
+    let c = backproject_mask(&mask, &img, None, 0.0, &k, &Matrix4::identity(), &p).unwrap();
+    let (win, tol) = (4i64, p.depth_edge_tolerance);
+    let usable = |u: i64, v: i64| {
+        u >= 0 && v >= 0 && u < w as i64 && v < h as i64 && mask.data[v as usize * w + u as usize]
+    };
+    let mut expected = std::collections::BTreeMap::new();
+    let (mut dropped, mut fitted) = (0usize, 0usize);
+    for v in 0..h as i64 {
+        for u in 0..w as i64 {
+            if !usable(u, v) {
+                continue;
+            }
+            let d = f64::from(depth[v as usize * w + u as usize]);
+            let mut win_px = Vec::new();
+            for dv in -win..=win {
+                for du in -win..=win {
+                    if usable(u + du, v + dv) {
+                        win_px.push((
+                            du,
+                            dv,
+                            f64::from(depth[(v + dv) as usize * w + (u + du) as usize]),
+                        ));
+                    }
+                }
+            }
+            let mut ds: Vec<f64> = win_px.iter().map(|x| x.2).collect();
+            ds.sort_by(f64::total_cmp);
+            let m = ds[ds.len() / 2];
+            if (d - m).abs() > tol * m {
+                dropped += 1;
+                continue;
+            }
+            let rows: Vec<_> = win_px
+                .iter()
+                .filter(|x| (x.2 - m).abs() <= tol * m)
+                .collect();
+            let a = DMatrix::from_fn(rows.len(), 3, |i, j| match j {
+                0 => 1.0,
+                1 => rows[i].0 as f64,
+                _ => rows[i].1 as f64,
+            });
+            let b = DVector::from_iterator(rows.len(), rows.iter().map(|x| 1.0 / x.2));
+            let x = a.svd(true, true).solve(&b, 1e-12).unwrap();
+            fitted += 1;
+            expected.insert((u, v), 1.0 / x[0]);
+        }
+    }
+    assert!(
+        dropped > 0 && fitted > 500,
+        "{dropped} dropped, {fitted} fitted"
+    );
+    assert_eq!(c.camera.len(), fitted);
+    for q in &c.camera {
+        let (u, v) = (
+            (q.x / q.z * k.fx + k.cx).round() as i64,
+            (q.y / q.z * k.fy + k.cy).round() as i64,
+        );
+        let e = expected[&(u, v)];
+        assert!(((q.z - e) / e).abs() < 1e-6, "({u}, {v}): {} vs {e}", q.z);
+    }
+}
