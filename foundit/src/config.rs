@@ -266,9 +266,33 @@ impl Default for Config {
             // recall 0.873 -> 0.913, 0.530 -> 0.829, 0.896 -> 0.922 (seed 1's washers of the heart
             // first show at candidate 239, beyond the old cutoff); segmenter calls over the
             // demo's queries 689 -> 1370, 607 -> 1216, 540 -> 1137 (an absent concept costs 40).
+            //
+            // Depth: the GFM's depth is noisy from pixel to pixel (the sim's oracle: 1 % of the
+            // depth, 2 cm at 2 m), so each sampled pixel takes the depth of a plane fitted to its
+            // 9 x 9 window (`cloud.plane_depth`, `cloud.depth_edge_window` 4; the memory's: off,
+            // 5 x 5), and a box is at least 3 cm along every axis (`min_extent_m`; the memory's:
+            // 1 cm, the sim's thinnest part): a part seen from one side gets a box 3 cm deep behind
+            // its seen surface, about twice the map's own error (ATE 1.2 to 1.8 cm), where a 1 cm
+            // box sits wholly in front of or behind the part it was cut from. On `foundit demo`
+            // seeds 0 / 1 / 2 (the same maps, queries only), off and 1 cm -> on and 3 cm: IoU
+            // 0.273 -> 0.324, 0.305 -> 0.416, 0.303 -> 0.372; strict recall 0.817 -> 0.873, 0.709
+            // -> 0.786, 0.591 -> 0.600; weak recall 0.921 -> 0.913, 0.966 -> 0.949, 0.939 ->
+            // 0.878. Without the heart's 45 washers (their 1 cm thickness against the map's 1 to
+            // 2 cm error), IoU 0.396 -> 0.462, 0.460 -> 0.544, 0.465 -> 0.575 and strict recall
+            // 0.877 -> 0.914, 0.917 -> 0.917, 0.914 -> 0.901. The plane depth with a 1 cm floor
+            // gave IoU 0.314, 0.416, 0.375, strict recall 0.833, 0.778, 0.557 and weak recall
+            // 0.873, 0.940, 0.765 (thin boxes offset along a washer's normal by more than their thickness do
+            // not overlap it at all); 2 cm lay between; a 7 x 7 window gave IoU 0.325, 0.407,
+            // 0.379 and strict recall 0.857, 0.752, 0.557.
             memory: memory::QueryConfig {
                 min_score_ratio: 0.7,
                 max_consecutive_empty: 40,
+                min_extent_m: 0.03,
+                cloud: memory::cloud::CloudParams {
+                    plane_depth: true,
+                    depth_edge_window: 4,
+                    ..memory::cloud::CloudParams::default()
+                },
                 ..memory::QueryConfig::default()
             },
         }
