@@ -281,9 +281,9 @@ impl Default for Config {
             // 2 cm error), IoU 0.396 -> 0.462, 0.460 -> 0.544, 0.465 -> 0.575 and strict recall
             // 0.877 -> 0.914, 0.917 -> 0.917, 0.914 -> 0.901. The plane depth with a 1 cm floor
             // gave IoU 0.314, 0.416, 0.375, strict recall 0.833, 0.778, 0.557 and weak recall
-            // 0.873, 0.940, 0.765 (thin boxes offset along a washer's normal by more than their thickness do
-            // not overlap it at all); 2 cm lay between; a 7 x 7 window gave IoU 0.325, 0.407,
-            // 0.379 and strict recall 0.857, 0.752, 0.557.
+            // 0.873, 0.940, 0.765 (thin boxes offset along a washer's normal by more than their
+            // thickness do not overlap it at all); 2 cm lay between; a 7 x 7 window gave IoU
+            // 0.325, 0.407, 0.379 and strict recall 0.857, 0.752, 0.557.
             memory: memory::QueryConfig {
                 min_score_ratio: 0.7,
                 max_consecutive_empty: 40,
