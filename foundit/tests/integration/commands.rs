@@ -227,6 +227,22 @@ fn map_resumes_after_interruptions_and_commands_answer_from_the_folder() {
             assert_eq!(g.places.len(), places);
             // the cached sofa query is in the object layer, the absent piano is not
             assert!(g.objects.iter().all(|o| o.query != "piano"));
+            // the export's prepared region index answers as the one-shot `region` command did
+            let one_shot = r["regions"].as_array().unwrap();
+            assert_eq!(g.regions.len(), one_shot.len());
+            for (a, b) in g.regions.iter().zip(one_shot) {
+                assert_eq!(a.id, b["id"].as_str().unwrap());
+                assert_eq!(a.places.len(), b["places"].as_array().unwrap().len());
+                assert!(
+                    (a.score - b["score"].as_f64().unwrap()).abs() < 1e-9,
+                    "{}",
+                    a.id
+                );
+                for k in 0..3 {
+                    let c = b["centroid"][k].as_f64().unwrap();
+                    assert!((a.centroid[k] - c).abs() < 1e-9, "{}", a.id);
+                }
+            }
         }
     }
     let bad = run_err(&["export", m, "--format", "obj"]);
