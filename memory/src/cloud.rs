@@ -468,13 +468,10 @@ impl PlaneSums {
         self.rv += dv * z;
     }
 
-    /// Takes back a sample at pixel offset `(du, dv)` with inverse depth `z` (ignored unless
-    /// `z > 0` and finite) that [`Self::add_row`] counted.
+    /// Takes back a sample at pixel offset `(du, dv)` with inverse depth `z` that
+    /// [`Self::add_row`] counted (a usable pixel: its depth is positive and finite).
     #[inline]
     fn remove(&mut self, du: f64, dv: f64, z: f64) {
-        if !(z > 0.0 && z.is_finite()) {
-            return;
-        }
         self.n -= 1.0;
         self.su -= du;
         self.sv -= dv;

@@ -830,11 +830,14 @@ impl ObjectMemory {
             let mut depth: Option<FloatImage> = None;
             let mut seen = false;
             let mut revisit = false;
+            // the instances inside this frustum (occluded or not); complete unless `revisit`
+            let mut in_frustum: Vec<&ObjectInstance> = Vec::new();
             for i in &instances {
                 let tol = cfg.occlusion_tolerance;
                 if !frustum_sees(&i.bbox, &camera_from_world, &meta.intrinsics, None, tol) {
                     continue;
                 }
+                in_frustum.push(i);
                 if depth.is_none() {
                     depth = Some(self.store.load_depth(c)?);
                 }
@@ -867,17 +870,8 @@ impl ObjectMemory {
             }
             if seen && !revisit {
                 let near: Vec<(Point3<f64>, f64)> = if cfg.novel_surface_radius_m > 0.0 {
-                    instances
+                    in_frustum
                         .iter()
-                        .filter(|i| {
-                            frustum_sees(
-                                &i.bbox,
-                                &camera_from_world,
-                                &meta.intrinsics,
-                                None,
-                                cfg.occlusion_tolerance,
-                            )
-                        })
                         .map(|i| {
                             let r = 0.5 * i.bbox.extents.norm() + cfg.novel_surface_radius_m;
                             (i.bbox.center, r * r)

@@ -11,7 +11,7 @@ use common::{MockImage, MockSegmenter, TestWorld, WorldBox, intrinsics, look_at}
 use memory::cloud::CloudParams;
 use memory::metrics::clio_quirk_contains;
 use memory::store::{KeyframeStore, NewKeyframe};
-use memory::{ObjectMemory, OrientedBox, QueryConfig, QueryResult};
+use memory::{ObjectInstance, ObjectMemory, OrientedBox, QueryConfig, QueryResult};
 use nalgebra::{Matrix4, Point3};
 
 const DIM: usize = 32;
@@ -286,18 +286,41 @@ fn flat_parts_seen_from_the_front_get_a_minimum_depth() {
     assert!(f.iou(&g) > 0.9, "IoU {}", f.iou(&g));
 }
 
+/// A 2 m wardrobe (1 m wide, 0.6 m deep) standing at the origin.
+fn wardrobe() -> WorldBox {
+    b("wardrobe", [-0.5, 0.0, 0.0], [0.5, 0.6, 2.0])
+}
+
+/// Two views of [`wardrobe`] from the same side by a camera 0.9 m high: from 1 m (it cuts off the
+/// wardrobe's top and bottom), then from 6 m (it shows the wardrobe whole); the candidates in that
+/// order.
+const WARDROBE_VIEWS: [([f64; 3], [f64; 3]); 2] = [
+    ([0.0, -1.0, 0.9], [0.0, 0.0, 0.9]),
+    ([0.0, -6.0, 0.9], [0.0, 0.0, 1.0]),
+];
+const WARDROBE_CANDIDATES: [(u32, f32); 2] = [(0, 0.9), (1, 0.8)];
+
+/// A memory of [`WARDROBE_VIEWS`] (exact depth) of world `w` under `cfg`.
+fn wardrobe_memory(dir: &std::path::Path, w: &TestWorld, cfg: QueryConfig) -> ObjectMemory {
+    memory_of(dir, w, &WARDROBE_VIEWS, 0.0, cfg)
+}
+
+/// `i` spans the wardrobe's whole 2 m height (to 10 cm) and is not cut off.
+fn assert_whole_wardrobe(i: &ObjectInstance) {
+    assert!(!i.truncated());
+    assert!(
+        (i.bbox.extents.max() - 2.0).abs() < 0.1,
+        "{:?}",
+        i.bbox.extents
+    );
+}
+
 #[test]
 fn an_object_cut_off_by_the_image_border_is_segmented_again_from_a_view_that_holds_it() {
-    // a 2 m wardrobe seen from 1 m by a camera 0.9 m high: the view cuts off its top and bottom;
-    // a view from 6 m on the same side shows it whole
-    let wd = b("wardrobe", [-0.5, 0.0, 0.0], [0.5, 0.6, 2.0]);
+    let wd = wardrobe();
     let w = TestWorld {
         boxes: vec![wd.clone()],
     };
-    let views = [
-        ([0.0, -1.0, 0.9], [0.0, 0.0, 0.9]),
-        ([0.0, -6.0, 0.9], [0.0, 0.0, 1.0]),
-    ];
     let g = gt_box(&wd);
     let dir = tempfile::tempdir().unwrap();
     let paper = QueryConfig {
@@ -305,9 +328,9 @@ fn an_object_cut_off_by_the_image_border_is_segmented_again_from_a_view_that_hol
         novel_surface_fraction: 2.0,
         ..QueryConfig::default()
     };
-    let mem = memory_of(dir.path(), &w, &views, 0.0, paper);
+    let mem = wardrobe_memory(dir.path(), &w, paper);
     let s = seg(&w);
-    let cands = [(0, 0.9), (1, 0.8)];
+    let cands = WARDROBE_CANDIDATES;
     let (r, stats) = mem.resolve("wardrobe", &cands, &s).unwrap();
     assert_eq!((stats.segmenter_calls, stats.skipped_seen), (1, 1));
     let short = r.instances()[0].bbox;
@@ -318,13 +341,8 @@ fn an_object_cut_off_by_the_image_border_is_segmented_again_from_a_view_that_hol
     assert_eq!((stats.segmenter_calls, stats.revisits), (2, 1), "{stats:?}");
     let found = r.instances();
     assert_eq!(found.len(), 1);
-    assert!(!found[0].truncated());
+    assert_whole_wardrobe(&found[0]);
     let whole = found[0].bbox;
-    assert!(
-        (whole.extents.max() - 2.0).abs() < 0.1,
-        "{:?}",
-        whole.extents
-    );
     // the whole height about the right centre (its depth is its front face: one side seen)
     assert!(
         (whole.center.z - g.center.z).abs() < 0.05,
@@ -340,23 +358,19 @@ fn a_view_that_holds_a_cut_off_instance_whole_is_segmented_though_it_also_shows_
     // seen by the close view (the cabinet whole, the wardrobe cut off) and by the far view from
     // the same side: that the far view shows the cabinet again must not hide that it shows the
     // wardrobe whole
-    let wd = b("wardrobe", [-0.5, 0.0, 0.0], [0.5, 0.6, 2.0]);
+    let wd = wardrobe();
     let small = b("wardrobe", [0.1, -0.3, 0.8], [0.3, -0.15, 1.0]);
     let w = TestWorld {
         boxes: vec![wd.clone(), small.clone()],
     };
-    let views = [
-        ([0.0, -1.0, 0.9], [0.0, 0.0, 0.9]),
-        ([0.0, -6.0, 0.9], [0.0, 0.0, 1.0]),
-    ];
     let dir = tempfile::tempdir().unwrap();
     let cfg = QueryConfig {
         novel_surface_fraction: 2.0,
         ..QueryConfig::default()
     };
-    let mem = memory_of(dir.path(), &w, &views, 0.0, cfg);
+    let mem = wardrobe_memory(dir.path(), &w, cfg);
     let s = seg(&w);
-    let (r, stats) = mem.resolve("wardrobe", &[(0, 0.9), (1, 0.8)], &s).unwrap();
+    let (r, stats) = mem.resolve("wardrobe", &WARDROBE_CANDIDATES, &s).unwrap();
     assert_eq!((stats.segmenter_calls, stats.revisits), (2, 1), "{stats:?}");
     let found = r.instances();
     assert_eq!(found.len(), 2, "{stats:?}");
@@ -367,12 +381,7 @@ fn a_view_that_holds_a_cut_off_instance_whole_is_segmented_though_it_also_shows_
         .iter()
         .find(|f| (f.bbox.center.x - g.center.x).abs() < 0.1 && f.bbox.extents.max() > 0.5)
         .expect("the wardrobe");
-    assert!(!tall.truncated());
-    assert!(
-        (tall.bbox.extents.max() - 2.0).abs() < 0.1,
-        "{:?}",
-        tall.bbox.extents
-    );
+    assert_whole_wardrobe(tall);
     let gs = gt_box(&small);
     assert!(found.iter().any(|f| f.bbox.iou(&gs) > 0.1));
 }

@@ -47,19 +47,52 @@ pub struct ShapeResidual;
 impl ShapeResidual {
     /// The residual of one matrix (the factor's residual, also usable directly).
     pub fn of<T: Real>(x: &Matrix4<T>) -> DVector<T> {
+        FrameShape::new(x).residual()
+    }
+}
+
+/// The parts of a frame `X = [[Ã, t̃], [p̃ᵀ, w]]` that [`ShapeResidual`] and its Jacobian share:
+/// `A = Ã/w`, `τ' = t̃/w`, `π = p̃/w`, the Jacobian at the origin `J = A − τ'πᵀ`, `C = JᵀJ` and
+/// `τ = tr C` (the notation of [`ShapeFactor`]'s Jacobian).
+struct FrameShape<T: Real> {
+    w: T,
+    a: Matrix3<T>,
+    t: Vector3<T>,
+    p: Vector3<T>,
+    j: Matrix3<T>,
+    cm: Matrix3<T>,
+    tr: T,
+}
+
+impl<T: Real> FrameShape<T> {
+    fn new(x: &Matrix4<T>) -> Self {
         let w = x[(3, 3)];
+        let a: Matrix3<T> = x.fixed_view::<3, 3>(0, 0).into_owned() / w;
         let t: Vector3<T> = x.fixed_view::<3, 1>(0, 3).into_owned() / w;
         let p: Vector3<T> = Vector3::new(x[(3, 0)], x[(3, 1)], x[(3, 2)]) / w;
-        let a: Matrix3<T> = x.fixed_view::<3, 3>(0, 0).into_owned() / w - t * p.transpose();
-        let cm = a.transpose() * a;
+        let j = a - t * p.transpose();
+        let cm = j.transpose() * j;
         let tr = cm.trace();
+        Self {
+            w,
+            a,
+            t,
+            p,
+            j,
+            cm,
+            tr,
+        }
+    }
+
+    /// `[3C / tr(C) − I` (upper triangle), `π]`.
+    fn residual(&self) -> DVector<T> {
         let mut r = DVector::zeros(9);
         for (k, &(i, j)) in UPPER.iter().enumerate() {
             let id = if i == j { T::one() } else { T::zero() };
-            r[k] = cm[(i, j)] * c::<T>(3.0) / tr - id;
+            r[k] = self.cm[(i, j)] * c::<T>(3.0) / self.tr - id;
         }
         for k in 0..3 {
-            r[6 + k] = x[(3, k)] / w;
+            r[6 + k] = self.p[k];
         }
         r
     }
@@ -124,35 +157,30 @@ impl Factor for ShapeFactor {
     }
     fn linearize(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>)> {
         let x = values.get_id::<SL4>(self.keys[0])?.matrix();
-        let w = x[(3, 3)];
-        let a0: Matrix3<f64> = x.fixed_view::<3, 3>(0, 0) / w;
-        let t: Vector3<f64> = x.fixed_view::<3, 1>(0, 3) / w;
-        let p = Vector3::new(x[(3, 0)], x[(3, 1)], x[(3, 2)]) / w;
-        let a = a0 - t * p.transpose();
-        let cm = a.transpose() * a;
-        let tr = cm.trace();
-        let mut j = DMatrix::zeros(9, 15);
+        let s = FrameShape::new(x);
+        let (w, tr) = (s.w, s.tr);
+        let mut jac = DMatrix::zeros(9, 15);
         let mut e = [0.0f64; 15];
         for k in 0..15 {
             e.fill(0.0);
             e[k] = 1.0;
             let dx = x * SL4::hat4(&e);
             let dw = dx[(3, 3)];
-            let da0: Matrix3<f64> = (dx.fixed_view::<3, 3>(0, 0) - a0 * dw) / w;
-            let dt: Vector3<f64> = (dx.fixed_view::<3, 1>(0, 3) - t * dw) / w;
-            let dp = (Vector3::new(dx[(3, 0)], dx[(3, 1)], dx[(3, 2)]) - p * dw) / w;
-            let da = da0 - dt * p.transpose() - t * dp.transpose();
-            let dc = da.transpose() * a + a.transpose() * da;
+            let da: Matrix3<f64> = (dx.fixed_view::<3, 3>(0, 0) - s.a * dw) / w;
+            let dt: Vector3<f64> = (dx.fixed_view::<3, 1>(0, 3) - s.t * dw) / w;
+            let dp = (Vector3::new(dx[(3, 0)], dx[(3, 1)], dx[(3, 2)]) - s.p * dw) / w;
+            let dj = da - dt * s.p.transpose() - s.t * dp.transpose();
+            let dc = dj.transpose() * s.j + s.j.transpose() * dj;
             let dtr = dc.trace();
-            let dr = dc * (3.0 / tr) - cm * (3.0 * dtr / (tr * tr));
+            let dr = dc * (3.0 / tr) - s.cm * (3.0 * dtr / (tr * tr));
             for (row, &(i, jj)) in UPPER.iter().enumerate() {
-                j[(row, k)] = dr[(i, jj)];
+                jac[(row, k)] = dr[(i, jj)];
             }
             for m in 0..3 {
-                j[(6 + m, k)] = dp[m];
+                jac[(6 + m, k)] = dp[m];
             }
         }
-        Ok((ShapeResidual::of(x), vec![j]))
+        Ok((s.residual(), vec![jac]))
     }
     fn as_any(&self) -> &dyn Any {
         self
