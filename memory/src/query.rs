@@ -1033,8 +1033,15 @@ impl ObjectMemory {
     /// match: the segmenter cut them apart in that image (instance separation is the segmenter's,
     /// so 45 touching washers stay 45 instances). For the others the mask evidence of `evidence`
     /// decides when it has at least `fuse_min_votes` votes (see [`QueryConfig::fuse_min_votes`]),
-    /// else box overlap `|A n B| / min(|A|, |B|) >= fuse_overlap`. `det` is merged with every
-    /// match, strongest first, skipping a match that shares a keyframe with one already taken.
+    /// else box overlap `|A n B| / min(|A|, |B|) >= fuse_overlap` ([`match_strength`]). The
+    /// hidden side that a vote allows behind the mask's surface is the diameter of `det`'s box
+    /// footprint on the floor (an object is taken to be no deeper than it is wide; its largest
+    /// box extent, used before, let a chair's 0.9 m height reach the chair 0.6 m behind it). On
+    /// `foundit demo` seed 0 this and the ranking of [`match_strength`] took the chairs' IoU 0.542
+    /// -> 0.619 (four chairs around a table had been fused across it in pairs) and the objects'
+    /// 0.324 -> 0.329, strict and weak recall unchanged; seeds 1 and 2 unchanged. `det` is
+    /// merged with every match, strongest first, skipping a match that shares a keyframe with one
+    /// already taken ([`select_matches`]).
     fn fuse(
         &self,
         instances: &mut Vec<ObjectInstance>,
@@ -1043,43 +1050,27 @@ impl ObjectMemory {
     ) -> Result<()> {
         let cfg = &self.config;
         let det_kfs: Vec<KeyframeId> = det.keyframes().collect();
-        // (index, strength): mask decisions rank above box overlaps
+        let hidden_depth = horizontal_diameter(&det.bbox, &cfg.up);
         let mut matches: Vec<(usize, f64)> = Vec::new();
         for (i, inst) in instances.iter().enumerate() {
             if inst.keyframes().any(|k| det_kfs.contains(&k)) {
                 continue;
             }
-            if let Some((same, other)) =
-                evidence.and_then(|e| e.votes(inst, det.bbox.extents.amax(), cfg))
-                && same + other >= cfg.fuse_min_votes.max(1)
-            {
-                let agreement = same as f64 / (same + other) as f64;
-                if agreement >= cfg.fuse_mask_agreement {
-                    matches.push((i, 1.0 + agreement));
-                }
-                continue;
-            }
-            let inter = inst.bbox.intersection_volume(&det.bbox);
-            let denom = inst.bbox.volume().min(det.bbox.volume());
-            let ov = if denom > 0.0 { inter / denom } else { 0.0 };
-            if ov >= cfg.fuse_overlap {
-                matches.push((i, ov));
+            let votes = evidence.and_then(|e| e.votes(inst, hidden_depth, cfg));
+            let overlap = || {
+                let inter = inst.bbox.intersection_volume(&det.bbox);
+                let denom = inst.bbox.volume().min(det.bbox.volume());
+                if denom > 0.0 { inter / denom } else { 0.0 }
+            };
+            if let Some(strength) = match_strength(votes, overlap, cfg) {
+                matches.push((i, strength));
             }
         }
         if matches.is_empty() {
             instances.push(det);
             return Ok(());
         }
-        matches.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-        let mut taken: Vec<usize> = Vec::new();
-        let mut taken_kfs: Vec<KeyframeId> = Vec::new();
-        for (i, _) in matches {
-            if instances[i].keyframes().any(|k| taken_kfs.contains(&k)) {
-                continue;
-            }
-            taken_kfs.extend(instances[i].keyframes());
-            taken.push(i);
-        }
+        let mut taken = select_matches(instances, matches);
         taken.sort_unstable_by(|a, b| b.cmp(a));
         let mut obs = Vec::new();
         for i in taken {
@@ -1089,6 +1080,65 @@ impl ObjectMemory {
         instances.push(build_instance(&self.store, obs, cfg)?);
         Ok(())
     }
+}
+
+/// How strongly an instance matches a detection (`None`: not at all). With at least
+/// [`QueryConfig::fuse_min_votes`] mask votes `(same, other)` the votes decide: a match when
+/// `same / (same + other) >= fuse_mask_agreement`, of strength `1 + same`; else the box overlap
+/// `|A n B| / min(|A|, |B|)` (computed only then) when it is at least `fuse_overlap`, of strength
+/// the overlap (at most 1, so mask decisions rank above box overlaps).
+///
+/// Among mask matches the instance more of whose points the mask confirms ranks first, not the
+/// one with the higher agreement: a fragment of another object hidden behind the detection's
+/// surface has its few points in the mask and none outside it (agreement 1), while the object
+/// itself, mapped from other views, loses some points to the mask's edge and the map's error.
+/// When the segmenter cut the two apart in an earlier view (they share a keyframe) only the first
+/// is taken ([`select_matches`]). On `foundit demo` (seed 0) a chair's 5 cm sliver of legs seen
+/// under a table took the detection of the chair in front of it (34 of 34 votes, against 74 of
+/// 114 for that chair's own instance) and grew a box 1.4 m long across both.
+fn match_strength(
+    votes: Option<(usize, usize)>,
+    overlap: impl FnOnce() -> f64,
+    cfg: &QueryConfig,
+) -> Option<f64> {
+    if let Some((same, other)) = votes
+        && same + other >= cfg.fuse_min_votes.max(1)
+    {
+        let agreement = same as f64 / (same + other) as f64;
+        return (agreement >= cfg.fuse_mask_agreement).then_some(1.0 + same as f64);
+    }
+    let ov = overlap();
+    (ov >= cfg.fuse_overlap).then_some(ov)
+}
+
+/// The matches `(instance index, strength)` a detection merges with: strongest first (ties: lower
+/// index), skipping an instance that shares a keyframe with one already taken (the segmenter cut
+/// them apart there). Returns the indices taken.
+fn select_matches(instances: &[ObjectInstance], mut matches: Vec<(usize, f64)>) -> Vec<usize> {
+    matches.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    let mut taken: Vec<usize> = Vec::new();
+    let mut taken_kfs: Vec<KeyframeId> = Vec::new();
+    for (i, _) in matches {
+        if instances[i].keyframes().any(|k| taken_kfs.contains(&k)) {
+            continue;
+        }
+        taken_kfs.extend(instances[i].keyframes());
+        taken.push(i);
+    }
+    taken
+}
+
+/// Diameter of a box's footprint on the plane normal to `up` (unit): the largest horizontal
+/// distance between two of its corners.
+fn horizontal_diameter(b: &OrientedBox, up: &Vector3<f64>) -> f64 {
+    let flat = b.corners().map(|c| c.coords - up * c.coords.dot(up));
+    let mut d2 = 0.0f64;
+    for (i, a) in flat.iter().enumerate() {
+        for c in &flat[i + 1..] {
+            d2 = d2.max((a - c).norm_squared());
+        }
+    }
+    d2.sqrt()
 }
 
 /// The order of a query's instances: best score first; among equal scores (the masks of one
@@ -1119,7 +1169,7 @@ const VOTE_POINTS: usize = 128;
 impl MaskEvidence<'_> {
     /// `(same, other)` votes of `inst`'s points (subsampled to [`VOTE_POINTS`]): a point that
     /// projects into the mask at depth `d - tol <= z <= d + size + tol` (the observed surface or
-    /// the object's hidden side, `size` = the detection's largest box extent) votes same; one
+    /// the object's hidden side, `size` its largest depth behind that surface) votes same; one
     /// outside the mask where `d >= z - tol` (it would be visible and is not in the mask) votes
     /// other; points in front of the mask's surface, far behind it or hidden behind other
     /// surfaces do not vote. `tol = occlusion_tolerance + 3 % of z` (depth noise and pose drift).
@@ -1289,6 +1339,59 @@ mod tests {
             score,
             observations,
         }
+    }
+
+    /// A detection that the object's own instance and a fragment of another object both
+    /// confirm, the two cut apart in one earlier view (keyframe 1): it joins the instance whose
+    /// points the mask confirms more (74 of 114 against 34 of 34), not the fragment, and also a
+    /// box-overlap match from other keyframes; too few votes leave the decision to the overlap.
+    #[test]
+    fn a_detection_joins_the_instance_its_mask_confirms_most_not_a_hidden_fragment() {
+        let cfg = QueryConfig::default();
+        let instances = [
+            instance(0.8, &[(1, 300), (2, 300)]), // the object, seen from two views
+            instance(0.8, &[(1, 40)]),            // a neighbour's fragment, cut apart in view 1
+            instance(0.5, &[(5, 100)]),           // overlaps the detection's box, no votes
+        ];
+        let none = || 0.0;
+        let object = match_strength(Some((74, 40)), none, &cfg).unwrap();
+        let fragment = match_strength(Some((34, 0)), none, &cfg).unwrap();
+        let boxed = match_strength(None, || 0.6, &cfg).unwrap();
+        assert!(
+            object > fragment && fragment > boxed,
+            "{object} {fragment} {boxed}"
+        );
+        let taken = select_matches(&instances, vec![(1, fragment), (0, object), (2, boxed)]);
+        assert_eq!(taken, vec![0, 2]);
+        // votes against: no match whatever the boxes; fewer than fuse_min_votes: the overlap
+        assert_eq!(match_strength(Some((40, 74)), || 1.0, &cfg), None);
+        assert_eq!(match_strength(Some((3, 0)), || 0.3, &cfg), Some(0.3));
+        assert_eq!(match_strength(Some((3, 0)), || 0.2, &cfg), None);
+    }
+
+    /// The footprint diameter of an upright box is the diagonal of its two horizontal extents,
+    /// whatever its heading; a box lying on its side puts its long extent on the floor.
+    #[test]
+    fn horizontal_diameter_is_the_footprint_diagonal() {
+        let up = Vector3::z();
+        let chair =
+            OrientedBox::axis_aligned(Point3::new(1.0, 2.0, 0.45), Vector3::new(0.44, 0.43, 0.9));
+        let want = 0.44f64.hypot(0.43);
+        assert!((horizontal_diameter(&chair, &up) - want).abs() < 1e-12);
+        let turned = OrientedBox {
+            rotation: *nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), 0.7).matrix(),
+            ..chair
+        };
+        assert!((horizontal_diameter(&turned, &up) - want).abs() < 1e-12);
+        let lying = OrientedBox {
+            rotation: *nalgebra::Rotation3::from_axis_angle(
+                &Vector3::x_axis(),
+                0.5 * std::f64::consts::PI,
+            )
+            .matrix(),
+            ..chair
+        };
+        assert!((horizontal_diameter(&lying, &up) - 0.44f64.hypot(0.9)).abs() < 1e-12);
     }
 
     /// Score first; among equal scores more views, then more points; then discovery order.
