@@ -266,6 +266,13 @@ impl Default for Config {
             // recall 0.873 -> 0.913, 0.530 -> 0.829, 0.896 -> 0.922 (seed 1's washers of the heart
             // first show at candidate 239, beyond the old cutoff); segmenter calls over the
             // demo's queries 689 -> 1370, 607 -> 1216, 540 -> 1137 (an absent concept costs 40).
+            // Once a query is found, the walk goes on to 0.7 of the first detection's similarity
+            // (`found_score_ratio`; the memory's: off): the best views for a small object often
+            // show what stands around it. Seeds 0 / 1 / 2, off -> 0.7: strict recall 0.873 ->
+            // 0.889, 0.786 -> 0.786, 0.600 -> 0.600; weak recall 0.913 -> 0.929, 0.949, 0.878
+            // unchanged; IoU 0.329 -> 0.335, 0.416, 0.372 unchanged (seed 0's second desk: its two
+            // monitors rank at 0.404, just below 0.7 of the best view, 0.578, which shows none);
+            // segmenter calls 1541 -> 1601, 1387 -> 1393, 1331 -> 1331.
             //
             // Depth: the GFM's depth is noisy from pixel to pixel (the sim's oracle: 1 % of the
             // depth, 2 cm at 2 m), so each sampled pixel takes the depth of a plane fitted to its
@@ -286,6 +293,7 @@ impl Default for Config {
             // 0.325, 0.407, 0.379 and strict recall 0.857, 0.752, 0.557.
             memory: memory::QueryConfig {
                 min_score_ratio: 0.7,
+                found_score_ratio: 0.7,
                 max_consecutive_empty: 40,
                 min_extent_m: 0.03,
                 cloud: memory::cloud::CloudParams {

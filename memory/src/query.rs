@@ -23,6 +23,15 @@ pub struct QueryConfig {
     /// Candidates are walked while `score >= best - (1 - ratio) |best|` (our choice: 0.9, the same
     /// fraction Clio uses for precision; the paper states no value).
     pub min_score_ratio: f32,
+    /// Once the walk has found the query, it goes on down to `s - (1 - ratio) |s|` of `s`, the
+    /// similarity of the first view with a detection, where that lies below the
+    /// [`Self::min_score_ratio`] cutoff of the best keyframe; 0 = off (the best keyframe's cutoff
+    /// alone, the default). With a whole-image encoder the best-ranked keyframes need not show
+    /// the object at all: on `foundit demo` (seed 0) the best views for "monitor" (0.578) show
+    /// none, the walk found two monitors at 0.483 and stopped at 0.405, just above the second
+    /// desk's two (0.404).
+    /// An absent concept finds nothing, so this never extends its walk.
+    pub found_score_ratio: f32,
     /// Patience of the walk: stop after this many consecutive segmenter calls without a usable
     /// mask. Views that are near-duplicates of an empty one are skipped without a call (see
     /// [`Self::empty_view_radius_m`]), so these are spatially distinct views. The paper stops
@@ -154,6 +163,7 @@ impl Default for QueryConfig {
         Self {
             mask_score_threshold: 0.5,
             min_score_ratio: 0.9,
+            found_score_ratio: 0.0,
             max_consecutive_empty: 20,
             max_segmenter_calls: 64,
             cloud: CloudParams::default(),
@@ -280,6 +290,9 @@ impl QueryResult {
 pub struct QueryStats {
     /// Candidates above the similarity cutoff.
     pub candidates: usize,
+    /// Candidates walked below that cutoff because the query was found higher up (see
+    /// [`QueryConfig::found_score_ratio`]).
+    pub beyond_cutoff: usize,
     /// Candidates skipped because they already see an object of this query (from a side it was
     /// already seen from, see [`QueryConfig::revisit_angle_deg`]).
     pub skipped_seen: usize,
@@ -753,8 +766,13 @@ impl ObjectMemory {
             });
         }
         normalize_embedding(&mut t, "text embedding")?;
-        let (cands, _best) = self.store.candidates(&t, self.config.min_score_ratio)?;
-        let (result, stats) = self.resolve(&q, &cands, segmenter)?;
+        let (ratio, found) = (self.config.min_score_ratio, self.config.found_score_ratio);
+        // a detection lies above the best keyframe's cutoff, so the walk can reach at most
+        // `found` of that (for positive scores: `ratio * found` of the best)
+        let reach = if found > 0.0 { ratio * found } else { ratio };
+        let (cands, best) = self.store.candidates(&t, reach.min(ratio))?;
+        let cutoff = best - (1.0 - ratio) * best.abs();
+        let (result, stats) = self.resolve_beyond(&q, &cands, cutoff, segmenter)?;
         self.cache.insert(
             q.clone(),
             CacheEntry {
@@ -771,18 +789,35 @@ impl ObjectMemory {
     }
 
     /// The candidate walk over `(keyframe, similarity)` candidates, best first (see
-    /// [`KeyframeStore::candidates`] and [`rank_candidates`]); no cache.
+    /// [`KeyframeStore::candidates`] and [`rank_candidates`]); no cache. Every candidate is
+    /// within reach (see [`Self::resolve_beyond`]).
     pub fn resolve(
         &self,
         prompt: &str,
         cands: &[(KeyframeId, f32)],
         segmenter: &impl Segmenter,
     ) -> Result<(QueryResult, QueryStats)> {
+        self.resolve_beyond(prompt, cands, f32::NEG_INFINITY, segmenter)
+    }
+
+    /// [`Self::resolve`] where the candidates below similarity `cutoff` are walked only after a
+    /// detection at similarity `s`, and only down to `s - (1 - r) |s|`, `r` =
+    /// [`QueryConfig::found_score_ratio`] (none when `r` is 0).
+    pub fn resolve_beyond(
+        &self,
+        prompt: &str,
+        cands: &[(KeyframeId, f32)],
+        cutoff: f32,
+        segmenter: &impl Segmenter,
+    ) -> Result<(QueryResult, QueryStats)> {
         let cfg = &self.config;
         let mut stats = QueryStats {
-            candidates: cands.len(),
+            candidates: cands.iter().filter(|c| c.1 >= cutoff).count(),
             ..QueryStats::default()
         };
+        // the walk's floor: the cutoff, lowered once by the first detection
+        let mut floor = cutoff;
+        let mut first_found = false;
         let mut instances: Vec<ObjectInstance> = Vec::new();
         let mut empty_run = 0usize;
         // camera centre and optical axis of every view that gave no mask
@@ -800,9 +835,11 @@ impl ObjectMemory {
         for &(c, similarity) in cands {
             if stats.segmenter_calls >= cfg.max_segmenter_calls
                 || empty_run >= cfg.max_consecutive_empty
+                || similarity < floor
             {
                 break;
             }
+            stats.beyond_cutoff += usize::from(similarity < cutoff);
             let meta = self.store.keyframe(c)?;
             let world_from_camera = match self.store.world_from_camera(c) {
                 Ok(m) => m,
@@ -986,7 +1023,12 @@ impl ObjectMemory {
             if found == 0 {
                 empty_run += 1
             } else {
-                empty_run = 0
+                empty_run = 0;
+                if !first_found && cfg.found_score_ratio > 0.0 {
+                    let r = cfg.found_score_ratio;
+                    floor = floor.min(similarity - (1.0 - r) * similarity.abs());
+                }
+                first_found = true;
             }
         }
         if instances.is_empty() {

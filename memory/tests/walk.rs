@@ -83,6 +83,70 @@ fn seg(w: &TestWorld) -> MockSegmenter<'_> {
 }
 
 #[test]
+fn once_found_the_walk_goes_on_below_the_best_keyframes_cutoff() {
+    // the best-ranked view shows a sofa, not the query; one mug is in the second view, another
+    // (4 m away, on its own stand) in the third, which ranks below 0.7 of the best
+    let w = TestWorld {
+        boxes: vec![
+            b("sofa", [-1.0, 3.0, 0.0], [1.2, 3.9, 0.8]),
+            b("mug", [4.0, 0.0, 0.7], [4.1, 0.1, 0.8]),
+            b("stand", [3.8, -0.2, 0.0], [4.3, 0.3, 0.7]),
+            b("mug", [8.0, 0.0, 0.7], [8.1, 0.1, 0.8]),
+            b("stand", [7.8, -0.2, 0.0], [8.3, 0.3, 0.7]),
+        ],
+    };
+    let views = [
+        ([0.1, 0.5, 1.4], [0.1, 3.4, 0.4]),
+        ([4.05, -0.9, 1.2], [4.05, 0.05, 0.75]),
+        ([8.05, -0.9, 1.2], [8.05, 0.05, 0.75]),
+    ];
+    let cands = [(0u32, 0.6f32), (1, 0.5), (2, 0.38)];
+    let cutoff = 0.7 * 0.6;
+    let off = QueryConfig {
+        cloud: CloudParams {
+            erode_radius: 0,
+            ..CloudParams::default()
+        },
+        ..QueryConfig::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let mem = memory_of(dir.path(), &w, &views, 0.0, off);
+    let s = seg(&w);
+    // the best keyframe's cutoff alone stops before the second mug
+    let (r, stats) = mem.resolve_beyond("mug", &cands, cutoff, &s).unwrap();
+    assert_eq!(r.instances().len(), 1, "{stats:?}");
+    assert_eq!(
+        (stats.candidates, stats.segmenter_calls, stats.beyond_cutoff),
+        (2, 2, 0)
+    );
+    // found at 0.5, the walk goes on to 0.7 of that (0.35) and finds it
+    let on = QueryConfig {
+        found_score_ratio: 0.7,
+        ..off
+    };
+    let mem = ObjectMemory::new(mem.into_store(), on);
+    let (r, stats) = mem.resolve_beyond("mug", &cands, cutoff, &s).unwrap();
+    let found = r.instances();
+    assert_eq!(found.len(), 2, "{stats:?}");
+    assert_eq!((stats.segmenter_calls, stats.beyond_cutoff), (3, 1));
+    for g in [&w.boxes[1], &w.boxes[3]] {
+        let g = gt_box(g);
+        assert!(
+            found
+                .iter()
+                .any(|f| clio_quirk_contains(&f.bbox, &g.center))
+        );
+    }
+    // an absent concept finds nothing, so its walk keeps the cutoff
+    let (r, stats) = mem.resolve_beyond("piano", &cands, cutoff, &s).unwrap();
+    assert_eq!(r, QueryResult::NotPresent);
+    assert_eq!((stats.segmenter_calls, stats.beyond_cutoff), (2, 0));
+    // without a cutoff every candidate is within reach
+    let (r, _) = mem.resolve("mug", &cands, &s).unwrap();
+    assert_eq!(r.instances().len(), 2);
+}
+
+#[test]
 fn patience_reaches_a_low_ranked_view_and_absence_costs_the_patience() {
     // a mug on a stand seen only from the last view; five spatially distinct views of a sofa
     // (1.5 m apart) rank above it, as the encoder ranks what co-occurs with a small object
