@@ -82,19 +82,28 @@ fn seg(w: &TestWorld) -> MockSegmenter<'_> {
     }
 }
 
+/// A 10 cm mug on a 0.7 m stand at `x` (the mug's corner at `(x, 0, 0.7)`).
+fn mug_on_a_stand(x: f64) -> [WorldBox; 2] {
+    [
+        b("mug", [x, 0.0, 0.7], [x + 0.1, 0.1, 0.8]),
+        b("stand", [x - 0.2, -0.2, 0.0], [x + 0.3, 0.3, 0.7]),
+    ]
+}
+
+/// A sofa around `(0.1, 3.45)` and [`mug_on_a_stand`] at `x = 4`, out of the sofa's views.
+fn sofa_and_mug_on_a_stand() -> Vec<WorldBox> {
+    let mut boxes = vec![b("sofa", [-1.0, 3.0, 0.0], [1.2, 3.9, 0.8])];
+    boxes.extend(mug_on_a_stand(4.0));
+    boxes
+}
+
 #[test]
 fn once_found_the_walk_goes_on_below_the_best_keyframes_cutoff() {
     // the best-ranked view shows a sofa, not the query; one mug is in the second view, another
     // (4 m away, on its own stand) in the third, which ranks below 0.7 of the best
-    let w = TestWorld {
-        boxes: vec![
-            b("sofa", [-1.0, 3.0, 0.0], [1.2, 3.9, 0.8]),
-            b("mug", [4.0, 0.0, 0.7], [4.1, 0.1, 0.8]),
-            b("stand", [3.8, -0.2, 0.0], [4.3, 0.3, 0.7]),
-            b("mug", [8.0, 0.0, 0.7], [8.1, 0.1, 0.8]),
-            b("stand", [7.8, -0.2, 0.0], [8.3, 0.3, 0.7]),
-        ],
-    };
+    let mut boxes = sofa_and_mug_on_a_stand();
+    boxes.extend(mug_on_a_stand(8.0));
+    let w = TestWorld { boxes };
     let views = [
         ([0.1, 0.5, 1.4], [0.1, 3.4, 0.4]),
         ([4.05, -0.9, 1.2], [4.05, 0.05, 0.75]),
@@ -151,11 +160,7 @@ fn patience_reaches_a_low_ranked_view_and_absence_costs_the_patience() {
     // a mug on a stand seen only from the last view; five spatially distinct views of a sofa
     // (1.5 m apart) rank above it, as the encoder ranks what co-occurs with a small object
     let w = TestWorld {
-        boxes: vec![
-            b("sofa", [-1.0, 3.0, 0.0], [1.2, 3.9, 0.8]),
-            b("mug", [4.0, 0.0, 0.7], [4.1, 0.1, 0.8]),
-            b("stand", [3.8, -0.2, 0.0], [4.3, 0.3, 0.7]),
-        ],
+        boxes: sofa_and_mug_on_a_stand(),
     };
     let mut views: Vec<([f64; 3], [f64; 3])> = (0..5)
         .map(|i| ([-3.0 + 1.5 * f64::from(i), 0.5, 1.4], [0.1, 3.4, 0.4]))
