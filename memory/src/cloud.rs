@@ -259,13 +259,16 @@ pub fn backproject_mask(
     let win = params.depth_edge_window as usize;
     let tol = params.depth_edge_tolerance;
     let edge_on = (tol > 0.0 || params.plane_depth) && win > 0;
-    // depth of the usable pixels of the uneroded mask (NaN elsewhere), for the window tests
-    let ud: Vec<f32> = if edge_on {
-        let mut ud = vec![f32::NAN; cw * ch];
+    // depth of the usable pixels of the uneroded mask as f32 bit patterns, 0 elsewhere, for the
+    // window tests: usable depths are positive and finite, and those order as their bits do, so
+    // the window's range, counts and median are integer operations (which vectorize; f32 min /
+    // max with their NaN rule do not). `b - 1` (wrapping) sends 0 above every depth for the min.
+    let ud: Vec<u32> = if edge_on {
+        let mut ud = vec![0u32; cw * ch];
         for cv in 0..ch {
             for cu in 0..cw {
                 if usable_in(base_mask, cu, cv) {
-                    ud[cv * cw + cu] = depth.data[(cv + v0) * wu + cu + u0];
+                    ud[cv * cw + cu] = depth.data[(cv + v0) * wu + cu + u0].to_bits();
                 }
             }
         }
@@ -282,9 +285,9 @@ pub fn backproject_mask(
             let mut acc = [0.0f64; 5];
             let base = cv * (cw + 1);
             for cu in 0..cw {
-                let d = ud[cv * cw + cu];
-                if d.is_finite() {
-                    let (x, z) = (cu as f64, 1.0 / f64::from(d));
+                let b = ud[cv * cw + cu];
+                if b != 0 {
+                    let (x, z) = (cu as f64, 1.0 / f64::from(f32::from_bits(b)));
                     acc[0] += 1.0;
                     acc[1] += x;
                     acc[2] += x * x;
@@ -298,8 +301,8 @@ pub fn backproject_mask(
     } else {
         Vec::new()
     };
-    // the window's depths as bit patterns: positive finite f32 order as their bits do, and
-    // integer selection is faster than a float comparator
+    // the window's usable depths (bits) for the median: integer selection is faster than a
+    // float comparator
     let mut wd: Vec<u32> = Vec::with_capacity((2 * win + 1) * (2 * win + 1));
     for cv in (0..ch).step_by(stride) {
         for cu in (0..cw).step_by(stride) {
@@ -308,19 +311,20 @@ pub fn backproject_mask(
             }
             let mut d = depth.data[(cv + v0) * wu + cu + u0];
             if edge_on {
-                // first pass: the range and count of the window's depths (NaN = not usable;
-                // f32::min / max skip it) and the plane sums over all of them
+                // first pass: the range and count of the window's depths (on their bits; the
+                // centre is usable, so `lo_b + 1` is one of them) and the plane sums over all
                 let (wv0, wv1) = (cv.saturating_sub(win), (cv + win + 1).min(ch));
                 let (wu0, wu1) = (cu.saturating_sub(win), (cu + win + 1).min(cw));
                 let rows = || (wv0..wv1).map(|wv| &ud[wv * cw + wu0..wv * cw + wu1]);
-                let (mut lo, mut hi, mut cnt) = (f32::INFINITY, f32::NEG_INFINITY, 0usize);
+                let (mut lo_b, mut hi_b, mut cnt) = (u32::MAX, 0u32, 0usize);
                 for row in rows() {
-                    for &dd in row {
-                        lo = lo.min(dd);
-                        hi = hi.max(dd);
-                        cnt += usize::from(dd.is_finite());
+                    for &b in row {
+                        lo_b = lo_b.min(b.wrapping_sub(1));
+                        hi_b = hi_b.max(b);
+                        cnt += usize::from(b != 0);
                     }
                 }
+                let (lo, hi) = (f32::from_bits(lo_b + 1), f32::from_bits(hi_b));
                 let mut sums = PlaneSums::default();
                 if params.plane_depth {
                     let c = cu as f64;
@@ -354,10 +358,9 @@ pub fn backproject_mask(
                             let (mut below, mut above) = (0usize, 0usize);
                             for row in rows() {
                                 for &x in row {
-                                    // NaN compares false: not counted
-                                    let x = f64::from(x);
-                                    below += usize::from(x < a);
-                                    above += usize::from(x > b);
+                                    let (ok, x) = (x != 0, f64::from(f32::from_bits(x)));
+                                    below += usize::from(ok && x < a);
+                                    above += usize::from(ok && x > b);
                                 }
                             }
                             below <= cnt / 2 && above < cnt - cnt / 2
@@ -366,7 +369,7 @@ pub fn backproject_mask(
                 if !smooth {
                     wd.clear();
                     for row in rows() {
-                        wd.extend(row.iter().filter(|x| x.is_finite()).map(|x| x.to_bits()));
+                        wd.extend(row.iter().filter(|&&x| x != 0));
                     }
                 }
                 let (m, tol_m) = if smooth {
@@ -387,9 +390,9 @@ pub fn backproject_mask(
                             let row = wv * cw;
                             let dv = wv as f64 - cv as f64;
                             for x in wu0..wu1 {
-                                let dd = ud[row + x];
-                                if dd.is_finite() && (f64::from(dd) - m).abs() > tol_m {
-                                    sums.remove(x as f64 - cu as f64, dv, 1.0 / f64::from(dd));
+                                let dd = f64::from(f32::from_bits(ud[row + x]));
+                                if ud[row + x] != 0 && (dd - m).abs() > tol_m {
+                                    sums.remove(x as f64 - cu as f64, dv, 1.0 / dd);
                                 }
                             }
                         }
@@ -560,7 +563,9 @@ fn filter_organized(
     }
     let gh = slot.len() / gw;
     let mut mean_d = vec![f64::INFINITY; n];
-    let mut best: Vec<f64> = Vec::with_capacity(32);
+    // squared distances as bit patterns: non-negative f64 order as their bits do, and integer
+    // selection is faster than a float comparator
+    let mut best: Vec<u64> = Vec::with_capacity(32);
     for r in 0..gh {
         for c in 0..gw {
             let i = slot[r * gw + c];
@@ -581,7 +586,7 @@ fn filter_organized(
                     }
                     let j = slot[rr as usize * gw + cc as usize];
                     if j != u32::MAX {
-                        best.push((points[j as usize] - p).norm_squared());
+                        best.push((points[j as usize] - p).norm_squared().to_bits());
                     }
                 }
             }
@@ -590,9 +595,13 @@ fn filter_organized(
             }
             let m = k.min(best.len());
             if m < best.len() {
-                best.select_nth_unstable_by(m - 1, f64::total_cmp);
+                best.select_nth_unstable(m - 1);
             }
-            mean_d[i as usize] = best[..m].iter().map(|d| d.sqrt()).sum::<f64>() / m as f64;
+            mean_d[i as usize] = best[..m]
+                .iter()
+                .map(|&d| f64::from_bits(d).sqrt())
+                .sum::<f64>()
+                / m as f64;
         }
     }
     let finite: Vec<f64> = mean_d.iter().copied().filter(|d| d.is_finite()).collect();
