@@ -424,7 +424,7 @@ fn main() {
         let best = scores[order[0]];
         let cutoff_rank = order
             .iter()
-            .position(|&i| scores[i] < best - (1.0 - config.min_score_ratio) * best.abs())
+            .position(|&i| scores[i] < memory::score::score_cutoff(best, config.min_score_ratio))
             .unwrap_or(order.len());
         let mut top = sb.clone();
         top.sort_by(|a, b| b.score.total_cmp(&a.score));

@@ -370,7 +370,7 @@ pub fn rank_candidates(scores: &[f32], min_score_ratio: f32) -> (Vec<(KeyframeId
     if !best.is_finite() {
         return (Vec::new(), best);
     }
-    let cutoff = best - (1.0 - min_score_ratio) * best.abs();
+    let cutoff = crate::score::score_cutoff(best, min_score_ratio);
     let mut c: Vec<(KeyframeId, f32)> = (0..scores.len() as u32)
         .map(|i| (i, scores[i as usize]))
         .filter(|&(_, s)| s >= cutoff)
@@ -769,9 +769,13 @@ impl ObjectMemory {
         let (ratio, found) = (self.config.min_score_ratio, self.config.found_score_ratio);
         // a detection lies above the best keyframe's cutoff, so the walk can reach at most
         // `found` of that (for positive scores: `ratio * found` of the best)
-        let reach = if found > 0.0 { ratio * found } else { ratio };
-        let (cands, best) = self.store.candidates(&t, reach.min(ratio))?;
-        let cutoff = best - (1.0 - ratio) * best.abs();
+        let reach = if found > 0.0 {
+            ratio * found.min(1.0)
+        } else {
+            ratio
+        };
+        let (cands, best) = self.store.candidates(&t, reach)?;
+        let cutoff = crate::score::score_cutoff(best, ratio);
         let (result, stats) = self.resolve_beyond(&q, &cands, cutoff, segmenter)?;
         self.cache.insert(
             q.clone(),
@@ -818,6 +822,8 @@ impl ObjectMemory {
         // the walk's floor: the cutoff, lowered once by the first detection
         let mut floor = cutoff;
         let mut first_found = false;
+        // indices of the instances inside a candidate's frustum (one buffer for the walk)
+        let mut in_frustum: Vec<usize> = Vec::new();
         let mut instances: Vec<ObjectInstance> = Vec::new();
         let mut empty_run = 0usize;
         // camera centre and optical axis of every view that gave no mask
@@ -868,13 +874,13 @@ impl ObjectMemory {
             let mut seen = false;
             let mut revisit = false;
             // the instances inside this frustum (occluded or not); complete unless `revisit`
-            let mut in_frustum: Vec<&ObjectInstance> = Vec::new();
-            for i in &instances {
+            in_frustum.clear();
+            for (k, i) in instances.iter().enumerate() {
                 let tol = cfg.occlusion_tolerance;
                 if !frustum_sees(&i.bbox, &camera_from_world, &meta.intrinsics, None, tol) {
                     continue;
                 }
-                in_frustum.push(i);
+                in_frustum.push(k);
                 if depth.is_none() {
                     depth = Some(self.store.load_depth(c)?);
                 }
@@ -909,7 +915,8 @@ impl ObjectMemory {
                 let near: Vec<(Point3<f64>, f64)> = if cfg.novel_surface_radius_m > 0.0 {
                     in_frustum
                         .iter()
-                        .map(|i| {
+                        .map(|&k| {
+                            let i = &instances[k];
                             let r = 0.5 * i.bbox.extents.norm() + cfg.novel_surface_radius_m;
                             (i.bbox.center, r * r)
                         })
@@ -1026,7 +1033,7 @@ impl ObjectMemory {
                 empty_run = 0;
                 if !first_found && cfg.found_score_ratio > 0.0 {
                     let r = cfg.found_score_ratio;
-                    floor = floor.min(similarity - (1.0 - r) * similarity.abs());
+                    floor = floor.min(crate::score::score_cutoff(similarity, r));
                 }
                 first_found = true;
             }

@@ -4,6 +4,15 @@
 #[cfg(feature = "rayon")]
 const ROWS_PER_TASK: usize = 512;
 
+/// The similarity cutoff `s - (1 - ratio) |s|` at `ratio` of a score `s` (`ratio s` for positive
+/// `s`, and still below `s` for a negative one): the walk's bound below the best keyframe
+/// ([`crate::QueryConfig::min_score_ratio`]) and below a found one
+/// ([`crate::QueryConfig::found_score_ratio`]).
+#[inline]
+pub fn score_cutoff(score: f32, ratio: f32) -> f32 {
+    score - (1.0 - ratio) * score.abs()
+}
+
 /// Dot product with 8 independent accumulators (lets the compiler vectorize).
 #[inline]
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
@@ -165,7 +174,7 @@ impl QuantizedRows {
             .filter(|&i| approx[i] + self.err[i] >= lower)
             .map(exact)
             .fold(f32::NEG_INFINITY, f32::max);
-        let cutoff = best - (1.0 - ratio) * best.abs();
+        let cutoff = score_cutoff(best, ratio);
         let mut c: Vec<(u32, f32)> = (0..approx.len())
             .filter(|&i| approx[i] + self.err[i] >= cutoff)
             .map(|i| (i as u32, exact(i)))
