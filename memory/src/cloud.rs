@@ -312,7 +312,7 @@ pub fn backproject_mask(
             let mut d = depth.data[(cv + v0) * wu + cu + u0];
             if edge_on {
                 // first pass: the range and count of the window's depths (on their bits; the
-                // centre is usable, so `lo_b + 1` is one of them) and the plane sums over all
+                // centre is usable, so `lo_b + 1` is one of them)
                 let (wv0, wv1) = (cv.saturating_sub(win), (cv + win + 1).min(ch));
                 let (wu0, wu1) = (cu.saturating_sub(win), (cu + win + 1).min(cw));
                 let rows = || (wv0..wv1).map(|wv| &ud[wv * cw + wu0..wv * cw + wu1]);
@@ -325,23 +325,6 @@ pub fn backproject_mask(
                     }
                 }
                 let (lo, hi) = (f32::from_bits(lo_b + 1), f32::from_bits(hi_b));
-                let mut sums = PlaneSums::default();
-                if params.plane_depth {
-                    let c = cu as f64;
-                    for wv in wv0..wv1 {
-                        // the row's sums in x, shifted to du = x - cu, then by its dv
-                        let (a, b) = (pre[wv * (cw + 1) + wu0], pre[wv * (cw + 1) + wu1]);
-                        let [n, sx, sxx, z, xz] = std::array::from_fn(|k| b[k] - a[k]);
-                        sums.add_row(
-                            wv as f64 - cv as f64,
-                            n,
-                            sx - n * c,
-                            sxx - 2.0 * c * sx + n * c * c,
-                            z,
-                            xz - c * z,
-                        );
-                    }
-                }
                 // median depth `m` of the usable mask pixels around it. A window whose depths
                 // all pass the test needs no median: that holds when they lie within tol of
                 // their minimum, or (1 % depth noise over 9 x 9 pixels spans about tol) exactly
@@ -383,6 +366,22 @@ pub fn backproject_mask(
                     continue;
                 }
                 if params.plane_depth {
+                    // the plane sums over the whole window, only for a pixel that passed
+                    let mut sums = PlaneSums::default();
+                    let c = cu as f64;
+                    for wv in wv0..wv1 {
+                        // the row's sums in x, shifted to du = x - cu, then by its dv
+                        let (a, b) = (pre[wv * (cw + 1) + wu0], pre[wv * (cw + 1) + wu1]);
+                        let [n, sx, sxx, z, xz] = std::array::from_fn(|k| b[k] - a[k]);
+                        sums.add_row(
+                            wv as f64 - cv as f64,
+                            n,
+                            sx - n * c,
+                            sxx - 2.0 * c * sx + n * c * c,
+                            z,
+                            xz - c * z,
+                        );
+                    }
                     if !smooth {
                         // the pixels that fail the same test leave the sums (usually none: a
                         // window rarely straddles an edge, but noise alone spans tol)
