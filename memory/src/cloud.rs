@@ -218,16 +218,54 @@ pub fn backproject_mask(
             d.is_finite() && d > 0.0 && confidence.is_none_or(|c| c.data[i] >= threshold)
         }
     };
-    let count_in = |m: &Mask| {
-        let mut n = 0usize;
-        for cv in 0..ch {
-            for cu in 0..cw {
-                n += usize::from(usable_in(m, cu, cv));
+    // the usable pixels of crop row `cv` of `m` as 0 or the depth's bits: `usable_in` on row
+    // slices, branch-free (which vectorizes)
+    let usable_row =
+        |m: &Mask, cv: usize, out: &mut Vec<u32>| {
+            let at = (cv + v0) * wu + u0;
+            let (mrow, drow) = (&m.data[cv * cw..(cv + 1) * cw], &depth.data[at..at + cw]);
+            let bits = |ok: bool, d: f32| if ok { d.to_bits() } else { 0 };
+            match confidence {
+                Some(c) => out.extend(mrow.iter().zip(drow).zip(&c.data[at..at + cw]).map(
+                    |((&m, &d), &c)| bits(m & d.is_finite() & (d > 0.0) & (c >= threshold), d),
+                )),
+                None => out.extend(
+                    mrow.iter()
+                        .zip(drow)
+                        .map(|(&m, &d)| bits(m & d.is_finite() & (d > 0.0), d)),
+                ),
             }
-        }
-        n
+        };
+    let count_in = |m: &Mask| {
+        let mut row = Vec::with_capacity(cw);
+        (0..ch)
+            .map(|cv| {
+                row.clear();
+                usable_row(m, cv, &mut row);
+                row.iter().filter(|&&b| b != 0).count()
+            })
+            .sum::<usize>()
     };
-    let full = count_in(&base);
+    let win = params.depth_edge_window as usize;
+    let tol = params.depth_edge_tolerance;
+    let edge_on = (tol > 0.0 || params.plane_depth) && win > 0;
+    // depth of the usable pixels of the uneroded mask as f32 bit patterns, 0 elsewhere, for the
+    // window tests: usable depths are positive and finite, and those order as their bits do
+    // (also as `i32`, their sign bit being clear), so the window's range, counts and median are
+    // integer operations (which vectorize; f32 min / max with their NaN rule do not)
+    let mut full = 0usize;
+    let ud: Vec<u32> = if edge_on {
+        let mut ud = Vec::with_capacity(cw * ch);
+        for cv in 0..ch {
+            let before = ud.len();
+            usable_row(&base, cv, &mut ud);
+            full += ud[before..].iter().filter(|&&b| b != 0).count();
+        }
+        ud
+    } else {
+        full = count_in(&base);
+        Vec::new()
+    };
     if full == 0 {
         return Ok(MaskCloud::default());
     }
@@ -241,7 +279,6 @@ pub fn backproject_mask(
             break;
         }
     }
-    let base_mask = &base;
     let (cropped, count) = match &chosen {
         Some((m, n)) => (m, *n),
         None => (&base, full),
@@ -256,36 +293,15 @@ pub fn backproject_mask(
     // grid position of each sample (for the spacing estimate)
     let gw = cw.div_ceil(stride);
     let mut slot = vec![u32::MAX; gw * ch.div_ceil(stride)];
-    let win = params.depth_edge_window as usize;
-    let tol = params.depth_edge_tolerance;
-    let edge_on = (tol > 0.0 || params.plane_depth) && win > 0;
-    // depth of the usable pixels of the uneroded mask as f32 bit patterns, 0 elsewhere, for the
-    // window tests: usable depths are positive and finite, and those order as their bits do, so
-    // the window's range, counts and median are integer operations (which vectorize; f32 min /
-    // max with their NaN rule do not). `b - 1` (wrapping) sends 0 above every depth for the min.
-    let ud: Vec<u32> = if edge_on {
-        let mut ud = vec![0u32; cw * ch];
-        for cv in 0..ch {
-            for cu in 0..cw {
-                if usable_in(base_mask, cu, cv) {
-                    ud[cv * cw + cu] = depth.data[(cv + v0) * wu + cu + u0].to_bits();
-                }
-            }
-        }
-        ud
-    } else {
-        Vec::new()
-    };
     // the plane fit's sums by row prefix: entry `v * (cw + 1) + u` holds, over the usable pixels
     // `x < u` of crop row `v`, [count, sum x, sum x^2, sum z, sum x z] with `z = 1/d`; a window
     // row's sums are then two lookups (computed once per crop, not once per window)
     let pre: Vec<[f64; 5]> = if edge_on && params.plane_depth {
-        let mut pre = vec![[0.0; 5]; ch * (cw + 1)];
-        for cv in 0..ch {
+        let mut pre = Vec::with_capacity(ch * (cw + 1));
+        for row in ud.chunks_exact(cw) {
             let mut acc = [0.0f64; 5];
-            let base = cv * (cw + 1);
-            for cu in 0..cw {
-                let b = ud[cv * cw + cu];
+            pre.push(acc);
+            for (cu, &b) in row.iter().enumerate() {
                 if b != 0 {
                     let (x, z) = (cu as f64, 1.0 / f64::from(f32::from_bits(b)));
                     acc[0] += 1.0;
@@ -294,7 +310,7 @@ pub fn backproject_mask(
                     acc[3] += z;
                     acc[4] += x * z;
                 }
-                pre[base + cu + 1] = acc;
+                pre.push(acc);
             }
         }
         pre
@@ -316,15 +332,19 @@ pub fn backproject_mask(
                 let (wv0, wv1) = (cv.saturating_sub(win), (cv + win + 1).min(ch));
                 let (wu0, wu1) = (cu.saturating_sub(win), (cu + win + 1).min(cw));
                 let rows = || (wv0..wv1).map(|wv| &ud[wv * cw + wu0..wv * cw + wu1]);
-                let (mut lo_b, mut hi_b, mut cnt) = (u32::MAX, 0u32, 0usize);
+                // (as i32: `(b - 1) & i32::MAX` sends 0 above every depth for the min, and
+                // signed min / max exist on every x86-64 vector unit, unsigned ones not)
+                let (mut lo_b, mut hi_b, mut cnt) = (i32::MAX, 0i32, 0u32);
                 for row in rows() {
                     for &b in row {
-                        lo_b = lo_b.min(b.wrapping_sub(1));
+                        let b = b as i32;
+                        lo_b = lo_b.min(b.wrapping_sub(1) & i32::MAX);
                         hi_b = hi_b.max(b);
-                        cnt += usize::from(b != 0);
+                        cnt += u32::from(b != 0);
                     }
                 }
-                let (lo, hi) = (f32::from_bits(lo_b + 1), f32::from_bits(hi_b));
+                let cnt = cnt as usize;
+                let (lo, hi) = (f32::from_bits(lo_b as u32 + 1), f32::from_bits(hi_b as u32));
                 // median depth `m` of the usable mask pixels around it. A window whose depths
                 // all pass the test needs no median: that holds when they lie within tol of
                 // their minimum, or (1 % depth noise over 9 x 9 pixels spans about tol) exactly
@@ -560,49 +580,7 @@ fn filter_organized(
     if !(spacing > 0.0) || n <= k || k == 0 || gw == 0 {
         return vec![true; n];
     }
-    let gh = slot.len() / gw;
-    let mut mean_d = vec![f64::INFINITY; n];
-    // squared distances as bit patterns: non-negative f64 order as their bits do, and integer
-    // selection is faster than a float comparator
-    let mut best: Vec<u64> = Vec::with_capacity(32);
-    for r in 0..gh {
-        for c in 0..gw {
-            let i = slot[r * gw + c];
-            if i == u32::MAX {
-                continue;
-            }
-            let p = points[i as usize];
-            best.clear();
-            for dr in -ORGANIZED_WINDOW..=ORGANIZED_WINDOW {
-                let rr = r as isize + dr;
-                if rr < 0 || rr >= gh as isize {
-                    continue;
-                }
-                for dc in -ORGANIZED_WINDOW..=ORGANIZED_WINDOW {
-                    let cc = c as isize + dc;
-                    if cc < 0 || cc >= gw as isize || (dr == 0 && dc == 0) {
-                        continue;
-                    }
-                    let j = slot[rr as usize * gw + cc as usize];
-                    if j != u32::MAX {
-                        best.push((points[j as usize] - p).norm_squared().to_bits());
-                    }
-                }
-            }
-            if best.is_empty() {
-                continue;
-            }
-            let m = k.min(best.len());
-            if m < best.len() {
-                best.select_nth_unstable(m - 1);
-            }
-            mean_d[i as usize] = best[..m]
-                .iter()
-                .map(|&d| f64::from_bits(d).sqrt())
-                .sum::<f64>()
-                / m as f64;
-        }
-    }
+    let mean_d = organized_mean_distances(points, slot, gw, k);
     let finite: Vec<f64> = mean_d.iter().copied().filter(|d| d.is_finite()).collect();
     if finite.is_empty() {
         return vec![false; n];
@@ -622,6 +600,83 @@ fn filter_organized(
         keep[i] = ck[j];
     }
     keep
+}
+
+/// Mean distance from each sample to its `k` nearest among the samples of its
+/// `(2 ORGANIZED_WINDOW + 1)^2` grid window (fewer when the window holds fewer; infinite when it
+/// holds none). The grid is copied once into padded coordinate planes with infinite coordinates
+/// at empty and border cells, so each window is a fixed set of offsets with no bounds or
+/// emptiness tests: an empty neighbour is at infinite distance and is skipped. The `k` smallest
+/// squared distances are kept sorted by insertion, as bit patterns (non-negative `f64` order as
+/// their bits), and summed in ascending order.
+fn organized_mean_distances(points: &[Point3<f64>], slot: &[u32], gw: usize, k: usize) -> Vec<f64> {
+    const R: usize = ORGANIZED_WINDOW as usize;
+    const M: usize = (2 * R + 1) * (2 * R + 1) - 1;
+    let n = points.len();
+    let mut mean_d = vec![f64::INFINITY; n];
+    if gw == 0 || k == 0 {
+        return mean_d;
+    }
+    let gh = slot.len() / gw;
+    let pw = gw + 2 * R;
+    let mut plane = vec![[f64::INFINITY; 3]; pw * (gh + 2 * R)];
+    for r in 0..gh {
+        for c in 0..gw {
+            let i = slot[r * gw + c];
+            if i != u32::MAX {
+                let p = points[i as usize];
+                plane[(r + R) * pw + c + R] = [p.x, p.y, p.z];
+            }
+        }
+    }
+    // neighbour offsets in the padded plane, centre excluded, nearest ring first (on a surface
+    // those hold the nearest neighbours, so later candidates mostly fail one comparison)
+    let mut cells: Vec<(usize, usize, usize)> = Vec::with_capacity(M);
+    for dr in 0..=2 * R {
+        for dc in 0..=2 * R {
+            if (dr, dc) != (R, R) {
+                cells.push((dr.abs_diff(R).max(dc.abs_diff(R)), dr, dc));
+            }
+        }
+    }
+    cells.sort_unstable();
+    let mut offsets = [0usize; M];
+    for (o, &(_, dr, dc)) in offsets.iter_mut().zip(&cells) {
+        *o = dr * pw + dc;
+    }
+    let mut d2 = [0u64; M];
+    for r in 0..gh {
+        for c in 0..gw {
+            let i = slot[r * gw + c];
+            if i == u32::MAX {
+                continue;
+            }
+            let p = plane[(r + R) * pw + c + R];
+            let top_left = r * pw + c;
+            let mut valid = 0usize;
+            for (d, &o) in d2.iter_mut().zip(&offsets) {
+                let q = plane[top_left + o];
+                let s = (q[0] - p[0]) * (q[0] - p[0])
+                    + (q[1] - p[1]) * (q[1] - p[1])
+                    + (q[2] - p[2]) * (q[2] - p[2]);
+                valid += usize::from(s.is_finite());
+                *d = s.to_bits();
+            }
+            let take = k.min(valid);
+            if take == 0 {
+                continue;
+            }
+            if take < M {
+                d2.select_nth_unstable(take - 1);
+            }
+            mean_d[i as usize] = d2[..take]
+                .iter()
+                .map(|&b| f64::from_bits(b).sqrt())
+                .sum::<f64>()
+                / take as f64;
+        }
+    }
+    mean_d
 }
 
 /// Fast hasher for packed voxel keys (multiply-shift; keys are not adversarial).
@@ -795,7 +850,8 @@ pub fn small_clusters(points: &[Point3<f64>], cell: f64, min_fraction: f64) -> V
 
 #[cfg(test)]
 mod tests {
-    use super::set_span;
+    use super::{ORGANIZED_WINDOW, organized_mean_distances, set_span};
+    use nalgebra::Point3;
 
     /// The chunked scan equals `position` / `rposition` on every row length from 0 to 70 (chunk
     /// remainders on both ends), with set pixels at every position, in pairs, and none.
@@ -815,6 +871,83 @@ mod tests {
                 let plain = r.iter().position(|&x| x).zip(r.iter().rposition(|&x| x));
                 assert_eq!(set_span(&r), plain, "row {r:?}");
             }
+        }
+    }
+
+    /// The padded-plane kernel equals a direct search (every window cell bounds-checked, the
+    /// distances sorted as floats) to 1e-12 relative, on a 23 x 17 grid with holes (a third of
+    /// the cells, whole rows and columns included), border samples, isolated samples (infinite)
+    /// and outliers, for k below, at and above the window's 24 neighbours.
+    #[test]
+    fn organized_mean_distances_equal_a_direct_search() {
+        let (gw, gh) = (23usize, 17usize);
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut points = Vec::new();
+        let mut slot = vec![u32::MAX; gw * gh];
+        for r in 0..gh {
+            for c in 0..gw {
+                if r == 5 || c == 9 || rnd() < 0.33 {
+                    continue;
+                }
+                let z = if rnd() < 0.05 {
+                    3.0
+                } else {
+                    1.0 + 0.01 * rnd()
+                };
+                slot[r * gw + c] = points.len() as u32;
+                points.push(Point3::new(0.01 * c as f64, 0.01 * r as f64, z));
+            }
+        }
+        // an isolated sample: its window holds no other
+        for r in 12..17 {
+            for c in 18..23 {
+                slot[r * gw + c] = u32::MAX;
+            }
+        }
+        slot[14 * gw + 20] = points.len() as u32;
+        points.push(Point3::new(0.2, 0.14, 1.0));
+        for k in [1usize, 10, 24, 30] {
+            let got = organized_mean_distances(&points, &slot, gw, k);
+            let w = ORGANIZED_WINDOW;
+            for r in 0..gh as isize {
+                for c in 0..gw as isize {
+                    let i = slot[r as usize * gw + c as usize];
+                    if i == u32::MAX {
+                        continue;
+                    }
+                    let mut d: Vec<f64> = Vec::new();
+                    for rr in r - w..=r + w {
+                        for cc in c - w..=c + w {
+                            if rr < 0 || cc < 0 || rr >= gh as isize || cc >= gw as isize {
+                                continue;
+                            }
+                            let j = slot[rr as usize * gw + cc as usize];
+                            if j != u32::MAX && j != i {
+                                d.push((points[j as usize] - points[i as usize]).norm());
+                            }
+                        }
+                    }
+                    d.sort_by(f64::total_cmp);
+                    let m = k.min(d.len());
+                    let want = if m == 0 {
+                        f64::INFINITY
+                    } else {
+                        d[..m].iter().sum::<f64>() / m as f64
+                    };
+                    let g = got[i as usize];
+                    assert!(
+                        g == want || (g - want).abs() <= 1e-12 * want,
+                        "k {k} at ({r}, {c}): {g} vs {want}"
+                    );
+                }
+            }
+            assert!(got[points.len() - 1].is_infinite());
         }
     }
 }

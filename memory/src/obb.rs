@@ -429,9 +429,79 @@ fn polygon_area_unordered(pts: &mut [Point2<f64>]) -> f64 {
     0.5 * a.abs()
 }
 
-/// Convex hull (Andrew's monotone chain), counter-clockwise, without collinear points.
+/// Convex hull (Andrew's monotone chain), counter-clockwise from the lowest `(x, y)`, without
+/// collinear points. Points strictly inside the octagon of the extreme points in the eight
+/// directions `±x`, `±y`, `±(x + y)`, `±(x - y)` are dropped first (Akl and Toussaint): they are
+/// not hull vertices, and on the clouds of a detection (thousands of points, a hull of tens)
+/// they are most of them, so the sort runs on few. The hull is the same as without the filter.
 pub fn convex_hull_2d(mut pts: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
-    pts.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    if pts.len() > 16 {
+        discard_octagon_interior(&mut pts);
+    }
+    monotone_chain(pts)
+}
+
+/// Removes the points strictly inside the convex polygon of the extreme points in eight
+/// directions (in the direction's angular order, that is counter-clockwise). "Strictly" with a
+/// margin of `1e-12` of the polygon's extent, so that rounding never drops a point on its
+/// boundary.
+fn discard_octagon_interior(pts: &mut Vec<Point2<f64>>) {
+    let dirs: [(f64, f64); 8] = [
+        (1.0, 0.0),
+        (1.0, 1.0),
+        (0.0, 1.0),
+        (-1.0, 1.0),
+        (-1.0, 0.0),
+        (-1.0, -1.0),
+        (0.0, -1.0),
+        (1.0, -1.0),
+    ];
+    let mut ext = [pts[0]; 8];
+    let mut best = [f64::NEG_INFINITY; 8];
+    for p in pts.iter() {
+        for (k, &(a, b)) in dirs.iter().enumerate() {
+            let s = a * p.x + b * p.y;
+            if s > best[k] {
+                best[k] = s;
+                ext[k] = *p;
+            }
+        }
+    }
+    let mut poly: Vec<Point2<f64>> = Vec::with_capacity(8);
+    for p in ext {
+        if poly.last() != Some(&p) {
+            poly.push(p);
+        }
+    }
+    while poly.len() > 1 && poly.first() == poly.last() {
+        poly.pop();
+    }
+    if poly.len() < 3 {
+        return;
+    }
+    let extent = (best[0] + best[4]).max(best[2] + best[6]);
+    if !(extent > 0.0 && extent.is_finite()) {
+        return;
+    }
+    // inward normals' edges: p is strictly inside iff cross(b - a, p - a) > margin on every edge
+    let edges: Vec<(Point2<f64>, nalgebra::Vector2<f64>, f64)> = (0..poly.len())
+        .map(|i| {
+            let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
+            let e = b - a;
+            (a, e, 1e-12 * e.norm() * extent)
+        })
+        .collect();
+    pts.retain(|p| {
+        !edges.iter().all(|(a, e, margin)| {
+            let d = p - a;
+            e.x * d.y - e.y * d.x > *margin
+        })
+    });
+}
+
+/// Andrew's monotone chain on all of `pts`.
+fn monotone_chain(mut pts: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
+    pts.sort_unstable_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
     pts.dedup();
     if pts.len() < 3 {
         return pts;
@@ -504,6 +574,7 @@ pub fn supported_rectangle(
         return x;
     };
     let step = points.len().div_ceil(2048).max(1);
+    let (xs, ys): (Vec<f64>, Vec<f64>) = points.iter().step_by(step).map(|p| (p.x, p.y)).unzip();
     let mut best: Option<(usize, f64, nalgebra::Vector2<f64>)> = None;
     for &(u, lu, hu, lv, hv, area) in &rects {
         if area > (1.0 + slack) * min {
@@ -511,15 +582,23 @@ pub fn supported_rectangle(
         }
         let v = nalgebra::Vector2::new(-u.y, u.x);
         let eps = 0.03 * (hu - lu).max(hv - lv);
-        let support = points
+        // branch-free on coordinate arrays, which vectorizes (a point near a side is a coin
+        // flip for a branch predictor)
+        let (ux, uy, vx, vy) = (u.x, u.y, v.x, v.y);
+        let support: u64 = xs
             .iter()
-            .step_by(step)
-            .filter(|p| {
-                let (a, b) = (u.dot(&p.coords), v.dot(&p.coords));
-                (a - lu).abs().min((hu - a).abs()) <= eps
-                    || (b - lv).abs().min((hv - b).abs()) <= eps
+            .zip(&ys)
+            .map(|(&x, &y)| {
+                let (a, b) = (ux * x + uy * y, vx * x + vy * y);
+                u64::from(
+                    ((a - lu).abs() <= eps)
+                        | ((hu - a).abs() <= eps)
+                        | ((b - lv).abs() <= eps)
+                        | ((hv - b).abs() <= eps),
+                )
             })
-            .count();
+            .sum();
+        let support = support as usize;
         let better = match best {
             None => true,
             Some((s, ar, _)) => support > s || (support == s && area < ar),
@@ -569,4 +648,89 @@ pub fn min_area_rectangle(hull: &[Point2<f64>]) -> (nalgebra::Vector2<f64>, f64)
         }
     }
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{convex_hull_2d, monotone_chain};
+    use nalgebra::Point2;
+
+    /// The octagon filter changes no hull: equal vertex for vertex to the monotone chain on all
+    /// points, on discs, squares with points along their sides (collinear with the octagon's
+    /// edges), grids with duplicates, a segment, thin slivers and a rotated rectangle's outline.
+    #[test]
+    fn octagon_filter_keeps_the_hull() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut rnd = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut clouds: Vec<Vec<Point2<f64>>> = Vec::new();
+        for n in [17usize, 40, 300, 3000] {
+            // disc
+            clouds.push(
+                (0..n)
+                    .map(|_| {
+                        let (r, t) = (rnd() + 0.5, 6.3 * rnd());
+                        Point2::new(r.sqrt() * t.cos(), r.sqrt() * t.sin())
+                    })
+                    .collect(),
+            );
+            // square with a quarter of the points on its sides
+            clouds.push(
+                (0..n)
+                    .map(|i| match i % 8 {
+                        0 => Point2::new(-0.5, rnd()),
+                        1 => Point2::new(rnd(), 0.5),
+                        _ => Point2::new(rnd(), rnd()),
+                    })
+                    .collect(),
+            );
+            // integer grid with duplicates (ties in every extreme direction)
+            clouds.push(
+                (0..n)
+                    .map(|_| Point2::new((10.0 * rnd()).round(), (10.0 * rnd()).round()))
+                    .collect(),
+            );
+            // a segment, and a sliver 1e-9 wide
+            clouds.push(
+                (0..n)
+                    .map(|_| {
+                        let x = rnd();
+                        Point2::new(x, 2.0 * x)
+                    })
+                    .collect(),
+            );
+            clouds.push(
+                (0..n)
+                    .map(|_| {
+                        let x = rnd();
+                        Point2::new(x, 0.3 * x + 1e-9 * rnd())
+                    })
+                    .collect(),
+            );
+            // a rotated rectangle's outline plus its inside, far from the origin
+            clouds.push(
+                (0..n)
+                    .map(|i| {
+                        let (a, b) = if i % 2 == 0 {
+                            (rnd(), 0.2 * rnd())
+                        } else {
+                            (0.5f64.copysign(rnd()), 0.2 * rnd())
+                        };
+                        let t = 0.7f64;
+                        Point2::new(
+                            1e3 + t.cos() * a - t.sin() * b,
+                            -2e3 + t.sin() * a + t.cos() * b,
+                        )
+                    })
+                    .collect(),
+            );
+        }
+        for (k, c) in clouds.into_iter().enumerate() {
+            assert_eq!(convex_hull_2d(c.clone()), monotone_chain(c), "cloud {k}");
+        }
+    }
 }
