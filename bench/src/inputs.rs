@@ -550,6 +550,76 @@ pub fn write_edges(path: &Path, g: &UnGraph<[f64; 3], f64>) -> Result<()> {
     Ok(())
 }
 
+/// One segmented keyframe as the object query back-projects it: a real object's mask, the GFM
+/// oracle's noisy depth and confidence, and the confidence threshold `foundit` uses.
+pub struct SegmentedKeyframe {
+    /// The mask: every pixel of the instance covering the most of the frame.
+    pub mask: memory::Mask,
+    /// Noisy depth (the sim's GFM oracle, 1 % per pixel).
+    pub depth: memory::FloatImage,
+    /// The oracle's confidence.
+    pub confidence: memory::FloatImage,
+    /// The frame's 5th confidence percentile (`foundit`'s `object_confidence_percentile`).
+    pub threshold: f32,
+    /// Intrinsics.
+    pub intrinsics: memory::Intrinsics,
+    /// World from camera.
+    pub world_from_camera: Matrix4<f64>,
+}
+
+/// `count` keyframes spread evenly along the sim apartment's trajectory (518 x 294), each with
+/// the mask of the object instance that covers the most of it (the largest masks a query cuts).
+pub fn segmented_keyframes(count: usize, seed: u64) -> Result<Vec<SegmentedKeyframe>> {
+    let world = sim::World::generate(&sim::WorldParams::default())?;
+    let traj = world.trajectory(&sim::TrajectoryParams::default())?;
+    let k = sim::Intrinsics::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut out = Vec::with_capacity(count);
+    for i in 0..count {
+        let pose = traj[i * traj.len() / count.max(1)].world_from_camera;
+        let f = sim::render(&world, &k, &pose);
+        let mut per: std::collections::HashMap<u32, usize> = std::collections::HashMap::new();
+        for &id in &f.instance {
+            if id != 0 {
+                *per.entry(id).or_default() += 1;
+            }
+        }
+        let Some((&id, _)) = per.iter().max_by_key(|&(id, n)| (*n, *id)) else {
+            continue;
+        };
+        let (depth, conf) = sim::oracle::noisy_depth_and_confidence(
+            &f,
+            1.0,
+            &sim::oracle::GfmParams::default(),
+            &mut rng,
+        );
+        let mut sorted = conf.clone();
+        sorted.sort_by(f32::total_cmp);
+        let threshold = sorted[sorted.len() / 20];
+        let (w, h) = (f.width, f.height);
+        out.push(SegmentedKeyframe {
+            mask: memory::Mask::new(w, h, f.instance.iter().map(|&x| x == id).collect())?,
+            depth: memory::FloatImage::new(w, h, depth)?,
+            confidence: memory::FloatImage::new(w, h, conf)?,
+            threshold,
+            intrinsics: memory::Intrinsics {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+                width: w,
+                height: h,
+                pixel_centre: memory::PixelCentre::Integer,
+            },
+            world_from_camera: pose.to_homogeneous(),
+        });
+    }
+    if out.is_empty() {
+        bail!("no keyframe shows an object");
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

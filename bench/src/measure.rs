@@ -106,6 +106,10 @@ pub const CASES: &[(&str, &str)] = &[
         "memory::ObjectMemory::query cache miss over SIZE keyframes, d = 1024, empty segmenter",
     ),
     (
+        "segmented_keyframe",
+        "memory: one segmented keyframe (518 x 294, the largest object in view, GFM-oracle depth) to filtered points and a minimal box, foundit's settings",
+    ),
+    (
         "places_integrate",
         "places: integrate one submap of 16 x 518 x 294 points into a layer holding 2",
     ),
@@ -307,6 +311,40 @@ pub fn run_case(case: &str, size: usize, reps: usize, dir: &Path) -> Result<Meas
             })?;
             info.insert("candidates".into(), json!(out.stats.candidates));
             t
+        }
+        "segmented_keyframe" => {
+            let kfs = inputs::segmented_keyframes(size.max(1), 5)?;
+            // `foundit`'s cloud settings (its `Config` default): plane depth over 9 x 9
+            let params = memory::cloud::CloudParams {
+                plane_depth: true,
+                depth_edge_window: 4,
+                ..memory::cloud::CloudParams::default()
+            };
+            // back-projection, filters and the minimal box of one keyframe; its point count
+            let one = |kf: &inputs::SegmentedKeyframe| -> Result<usize> {
+                let cloud = memory::cloud::backproject_mask(
+                    &kf.mask,
+                    &kf.depth,
+                    Some(&kf.confidence),
+                    kf.threshold,
+                    &kf.intrinsics,
+                    &kf.world_from_camera,
+                    &params,
+                )?;
+                black_box(memory::OrientedBox::fit(
+                    &cloud.world,
+                    memory::BoxFit::MinVolume,
+                    &Vector3::z(),
+                ));
+                Ok(cloud.world.len())
+            };
+            // every call processes all keyframes once; the time is per keyframe below
+            let (t, points) = time_reps(reps, || kfs.iter().map(one).sum::<Result<usize>>())?;
+            let mask_px: usize = kfs.iter().map(|k| k.mask.count()).sum();
+            info.insert("keyframes".into(), json!(kfs.len()));
+            info.insert("mean_mask_pixels".into(), json!(mask_px / kfs.len()));
+            info.insert("mean_points".into(), json!(points / kfs.len()));
+            t.into_iter().map(|x| x / kfs.len() as f64).collect()
         }
         "places_integrate" => {
             let mut base = places::PlacesLayer::new(places::Params::default())?;
@@ -537,6 +575,7 @@ mod tests {
             ("region_query", 400),
             ("region_query_prepared", 400),
             ("object_query", 50),
+            ("segmented_keyframe", 2),
         ] {
             let m = run_case(case, size, 2, dir.path()).unwrap();
             assert_eq!(m.times_s.len(), 2, "{case}");

@@ -37,6 +37,7 @@ const TARGETS_MS: &[(&str, f64)] = &[
     ("region_query", 5.0),
     ("region_query_prepared", 5.0),
     ("object_query", 5.0),
+    ("segmented_keyframe", 2.0),
     ("places_integrate", 10.0),
     ("render", 1000.0 / 30.0),
 ];
@@ -534,6 +535,7 @@ fn report(opts: &Opts) -> Result<()> {
         ("region_query", sz(10_000, 1000), 10),
         ("region_query_prepared", sz(10_000, 1000), 10),
         ("object_query", sz(10_000, 500), 10),
+        ("segmented_keyframe", sz(32, 4), 10),
         ("places_integrate", 0, if q { 1 } else { 5 }),
         ("render", 0, 20),
     ];
