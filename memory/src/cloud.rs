@@ -606,9 +606,9 @@ fn filter_organized(
 /// `(2 ORGANIZED_WINDOW + 1)^2` grid window (fewer when the window holds fewer; infinite when it
 /// holds none). The grid is copied once into padded coordinate planes with infinite coordinates
 /// at empty and border cells, so each window is a fixed set of offsets with no bounds or
-/// emptiness tests: an empty neighbour is at infinite distance and is skipped. The `k` smallest
-/// squared distances are kept sorted by insertion, as bit patterns (non-negative `f64` order as
-/// their bits), and summed in ascending order.
+/// emptiness tests: an empty neighbour is at infinite distance, so it is selected last and not
+/// counted. The `k` smallest squared distances are selected as bit patterns (non-negative `f64`
+/// order as their bits, and integer selection is faster than a float comparator).
 fn organized_mean_distances(points: &[Point3<f64>], slot: &[u32], gw: usize, k: usize) -> Vec<f64> {
     const R: usize = ORGANIZED_WINDOW as usize;
     const M: usize = (2 * R + 1) * (2 * R + 1) - 1;
@@ -629,20 +629,16 @@ fn organized_mean_distances(points: &[Point3<f64>], slot: &[u32], gw: usize, k: 
             }
         }
     }
-    // neighbour offsets in the padded plane, centre excluded, nearest ring first (on a surface
-    // those hold the nearest neighbours, so later candidates mostly fail one comparison)
-    let mut cells: Vec<(usize, usize, usize)> = Vec::with_capacity(M);
+    // neighbour offsets in the padded plane (row-major, centre excluded)
+    let mut offsets = [0usize; M];
+    let mut m = 0;
     for dr in 0..=2 * R {
         for dc in 0..=2 * R {
             if (dr, dc) != (R, R) {
-                cells.push((dr.abs_diff(R).max(dc.abs_diff(R)), dr, dc));
+                offsets[m] = dr * pw + dc;
+                m += 1;
             }
         }
-    }
-    cells.sort_unstable();
-    let mut offsets = [0usize; M];
-    for (o, &(_, dr, dc)) in offsets.iter_mut().zip(&cells) {
-        *o = dr * pw + dc;
     }
     let mut d2 = [0u64; M];
     for r in 0..gh {

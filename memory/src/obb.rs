@@ -483,7 +483,8 @@ fn discard_octagon_interior(pts: &mut Vec<Point2<f64>>) {
     if !(extent > 0.0 && extent.is_finite()) {
         return;
     }
-    // inward normals' edges: p is strictly inside iff cross(b - a, p - a) > margin on every edge
+    // the polygon runs counter-clockwise: p is strictly inside iff it lies left of every edge
+    // `a -> b` by more than the margin, `cross(b - a, p - a) > margin`
     let edges: Vec<(Point2<f64>, nalgebra::Vector2<f64>, f64)> = (0..poly.len())
         .map(|i| {
             let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
