@@ -767,14 +767,7 @@ impl ObjectMemory {
         }
         normalize_embedding(&mut t, "text embedding")?;
         let (ratio, found) = (self.config.min_score_ratio, self.config.found_score_ratio);
-        // a detection lies above the best keyframe's cutoff, so the walk can reach at most
-        // `found` of that (for positive scores: `ratio * found` of the best)
-        let reach = if found > 0.0 {
-            ratio * found.min(1.0)
-        } else {
-            ratio
-        };
-        let (cands, best) = self.store.candidates(&t, reach)?;
+        let (cands, best) = self.store.candidates(&t, walk_reach(ratio, found))?;
         let cutoff = crate::score::score_cutoff(best, ratio);
         let (result, stats) = self.resolve_beyond(&q, &cands, cutoff, segmenter)?;
         self.cache.insert(
@@ -1131,6 +1124,21 @@ impl ObjectMemory {
     }
 }
 
+/// The ratio whose cutoff below the best score `b` ([`crate::score::score_cutoff`]) bounds every
+/// floor the walk can reach: a first detection lies at some `s` between the best keyframe's
+/// cutoff `c(b, ratio)` and `b`, and lowers the floor to `c(s, found)`, lowest at `s = c(b,
+/// ratio)`. With `c(s, r) = s - (1 - r)|s|` that is `ratio found b` for `b > 0` and `(2 - ratio)
+/// (2 - found) b` for `b < 0`; the smaller of the two ratios covers both signs. `ratio` itself
+/// when `found` is 0 (off).
+fn walk_reach(ratio: f32, found: f32) -> f32 {
+    if found > 0.0 {
+        let f = found.min(1.0);
+        (ratio * f).min(2.0 - (2.0 - ratio) * (2.0 - f))
+    } else {
+        ratio
+    }
+}
+
 /// How strongly an instance matches a detection (`None`: not at all). With at least
 /// [`QueryConfig::fuse_min_votes`] mask votes `(same, other)` the votes decide: a match when
 /// `same / (same + other) >= fuse_mask_agreement`, of strength `1 + same`; else the box overlap
@@ -1416,6 +1424,31 @@ mod tests {
         assert_eq!(match_strength(Some((40, 74)), || 1.0, &cfg), None);
         assert_eq!(match_strength(Some((3, 0)), || 0.3, &cfg), Some(0.3));
         assert_eq!(match_strength(Some((3, 0)), || 0.2, &cfg), None);
+    }
+
+    /// The candidates cover every floor the walk can lower to, for positive and negative best
+    /// scores, and no more than the lower of the two sign cases needs.
+    #[test]
+    fn walk_reach_covers_every_floor() {
+        use crate::score::score_cutoff;
+        for (ratio, found) in [(0.7f32, 0.7f32), (0.9, 0.5), (0.5, 1.0), (0.9, 2.0)] {
+            let reach = walk_reach(ratio, found);
+            for best in [0.6f32, 0.05, -0.1, -0.9] {
+                let cutoff = score_cutoff(best, ratio);
+                for k in 0..=20 {
+                    let s = cutoff + (best - cutoff) * k as f32 / 20.0;
+                    let floor = score_cutoff(s, found.min(1.0));
+                    assert!(
+                        score_cutoff(best, reach) <= floor + 1e-6,
+                        "ratio {ratio} found {found} best {best} s {s}"
+                    );
+                }
+            }
+            let f = found.min(1.0);
+            let tight = [ratio * f, 2.0 - (2.0 - ratio) * (2.0 - f)];
+            assert!(tight.iter().any(|t| (reach - t).abs() < 1e-6));
+        }
+        assert_eq!(walk_reach(0.9, 0.0), 0.9);
     }
 
     /// The footprint diameter of an upright box is the diagonal of its two horizontal extents,
