@@ -8,7 +8,8 @@ use serde::{Deserialize, Serialize};
 #[serde(default, deny_unknown_fields)]
 pub struct KeyframeConfig {
     /// A frame becomes a keyframe when the mean tracked displacement from the last keyframe exceeds
-    /// this many pixels (VGGT-SLAM: 50 px at 518 px width).
+    /// this many pixels (VGGT-SLAM: 50 px at 518 px width); 0 = every processed frame (see
+    /// [`Config::demo`]).
     pub min_disparity_px: f64,
     /// Corners tracked (Shi-Tomasi, VGGT-SLAM: 1000).
     pub max_corners: usize,
@@ -336,16 +337,42 @@ impl Config {
         toml::to_string_pretty(&Config::default()).unwrap_or_default()
     }
 
+    /// The configuration of `foundit demo`: the defaults, with every processed frame of the
+    /// simulator's trajectory a keyframe (`keyframes.min_disparity_px = 0`, with the default
+    /// `frame_stride` 2: every second frame).
+    ///
+    /// The simulated robot moves about 45 px per processed frame, so VGGT-SLAM's 50 px takes
+    /// about every 1.7th one. Measured on `foundit demo` seeds 0 / 1 / 2, 50 px -> 0: keyframes
+    /// 906 / 799 / 812 -> 1,566 / 1,442 / 1,490 (submaps 57 / 50 / 51 -> 98 / 91 / 94), paths
+    /// 4/6, 4/6, 6/6 -> 6/6 on all three (with fewer views, tiles reached under table edges: on
+    /// seed 0 the places nearest the kitchen's centre), object strict recall 0.627 / 0.863 /
+    /// 0.861 -> 0.889 / 0.786 / 0.600 and IoU 0.339 / 0.393 / 0.382 -> 0.335 / 0.416 / 0.372
+    /// (the heart's washers, a third of the objects, decide strict recall by a few millimetres
+    /// either way), rooms >= 0.85 both ways. Until the tracker's input scale was fixed
+    /// (`crate::source::gray`) every processed frame lost its tracks and became a keyframe, so 0
+    /// keeps the keyframes every earlier demo figure was measured on.
+    pub fn demo() -> Self {
+        let mut c = Self::default();
+        c.keyframes.min_disparity_px = 0.0;
+        c
+    }
+
     /// Parses TOML; keys not given keep their defaults, unknown keys are an error. The file is
     /// merged table by table onto [`Config::default`], so a partial table (`[memory]` with one
     /// key) keeps this configuration's defaults for the rest, not the crate's.
     pub fn from_toml(text: &str, path: &str) -> Result<Self, ConfigError> {
+        Self::from_toml_over(text, path, &Config::default())
+    }
+
+    /// [`Self::from_toml`] merged onto `base` instead of the defaults (`foundit demo --config`
+    /// overlays [`Config::demo`]).
+    pub fn from_toml_over(text: &str, path: &str, base: &Config) -> Result<Self, ConfigError> {
         let err = |source| ConfigError::Toml {
             path: path.to_string(),
             source,
         };
         let user: toml::Table = toml::from_str(text).map_err(err)?;
-        let mut base = match toml::Value::try_from(Config::default()) {
+        let mut base = match toml::Value::try_from(base.clone()) {
             Ok(toml::Value::Table(t)) => t,
             _ => return toml::from_str(text).map_err(err),
         };
@@ -355,11 +382,16 @@ impl Config {
 
     /// Reads a TOML file.
     pub fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
+        Self::load_over(path, &Config::default())
+    }
+
+    /// Reads a TOML file merged onto `base` ([`Self::from_toml_over`]).
+    pub fn load_over(path: &std::path::Path, base: &Config) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
             path: path.display().to_string(),
             source,
         })?;
-        Self::from_toml(&text, &path.display().to_string())
+        Self::from_toml_over(&text, &path.display().to_string(), base)
     }
 }
 
@@ -385,6 +417,22 @@ mod tests {
         assert!(text.contains("min_disparity_px"));
         let back = Config::from_toml(&text, "default").expect("parse");
         assert_eq!(back, Config::default());
+    }
+
+    #[test]
+    fn a_file_overlays_the_demo_configuration() {
+        let demo = Config::demo();
+        assert_eq!(demo.keyframes.min_disparity_px, 0.0);
+        // a file without [keyframes] keeps the demo's keyframes, and its own keys win
+        let c = Config::from_toml_over("[submap]\nkeyframes = 8\n", "t", &demo).expect("parse");
+        assert_eq!(c.keyframes, demo.keyframes);
+        assert_eq!(c.submap.keyframes, 8);
+        let c = Config::from_toml_over("[keyframes]\nmin_disparity_px = 50.0\n", "t", &demo)
+            .expect("parse");
+        assert_eq!(c, Config::default());
+        // the plain parse overlays the defaults
+        let c = Config::from_toml("[submap]\nkeyframes = 8\n", "t").expect("parse");
+        assert_eq!(c.keyframes, KeyframeConfig::default());
     }
 
     #[test]

@@ -33,7 +33,8 @@ enum Command {
         /// Output folder.
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
-        /// Configuration (TOML); defaults for everything not given.
+        /// Configuration (TOML) over the demo's (the defaults with every processed frame a
+        /// keyframe, `keyframes.min_disparity_px = 0`).
         #[arg(long)]
         config: Option<PathBuf>,
         /// Label embedder of the oracles: `minilm` (the real MiniLM-L6 sentence encoder, from
@@ -432,8 +433,8 @@ fn main() -> anyhow::Result<()> {
             frames,
         } => {
             let config = match config {
-                Some(p) => Config::load(&p)?,
-                None => Config::default(),
+                Some(p) => Config::load_over(&p, &Config::demo())?,
+                None => Config::demo(),
             };
             let python = python.unwrap_or_else(commands::default_python);
             let choice = parse_labels(&labels)?;

@@ -135,13 +135,12 @@ impl DriveStats {
     }
 }
 
-/// Luminance in [0, 1] (Rec. 601 weights) for the keyframe tracker.
+/// Luminance in [0, 255] (Rec. 601 weights) for the keyframe tracker, whose track-loss threshold
+/// ([`gfm::keyframe::LkParams::min_eigen_threshold`]) is OpenCV's, on 8-bit intensities.
 pub fn gray(width: u32, height: u32, rgb: &[u8]) -> GrayImage {
     let data = rgb
         .chunks_exact(3)
-        .map(|p| {
-            (0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2])) / 255.0
-        })
+        .map(|p| 0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2]))
         .collect();
     GrayImage {
         width: width as usize,
@@ -182,10 +181,15 @@ pub fn drive(
         )));
     }
     let config = mapper.config().clone();
+    let defaults = KeyframeParams::default();
     let mut selector = KeyframeSelector::new(KeyframeParams {
         min_disparity: config.keyframes.min_disparity_px as f32,
         min_tracks: config.keyframes.min_tracks,
-        ..KeyframeParams::default()
+        corners: gfm::keyframe::CornerParams {
+            max_corners: config.keyframes.max_corners,
+            ..defaults.corners
+        },
+        ..defaults
     });
     let size = config.submap.keyframes.max(1);
     let stride = config.keyframes.frame_stride.max(1);

@@ -69,7 +69,9 @@ pub struct LkParams {
     pub max_iterations: usize,
     /// Stop when the update is shorter than this (pixels), 0.01.
     pub epsilon: f32,
-    /// OpenCV's `minEigThreshold`, 1e-4.
+    /// OpenCV's `minEigThreshold`, 1e-4. Like OpenCV's it is meant for intensities in [0, 255]:
+    /// the window's smallest eigenvalue scales with the square of the intensity range, so on
+    /// images in [0, 1] almost every track is lost.
     pub min_eigen_threshold: f32,
     /// Level `l` stops at `epsilon * level_epsilon_growth^l` (in that level's pixels), 2. A coarse
     /// level only provides the starting point of the next finer one, whose basin is half a window

@@ -7,6 +7,7 @@ mod commands;
 mod common;
 mod datasets;
 mod export;
+mod keyframes;
 mod loops;
 mod onnx_models;
 mod pipeline;
