@@ -8,8 +8,8 @@ use serde::{Deserialize, Serialize};
 #[serde(default, deny_unknown_fields)]
 pub struct KeyframeConfig {
     /// A frame becomes a keyframe when the mean tracked displacement from the last keyframe exceeds
-    /// this many pixels (VGGT-SLAM: 50 px at 518 px width); 0 = every processed frame (see
-    /// [`Config::demo`]).
+    /// this many pixels (VGGT-SLAM: 50 px at 518 px width); 0 (or less) = every processed frame,
+    /// and the tracker is not run (see [`Config::demo`]).
     pub min_disparity_px: f64,
     /// Corners tracked (Shi-Tomasi, VGGT-SLAM: 1000).
     pub max_corners: usize,
@@ -350,7 +350,8 @@ impl Config {
     /// (the heart's washers, a third of the objects, decide strict recall by a few millimetres
     /// either way), rooms >= 0.85 both ways. Until the tracker's input scale was fixed
     /// (`crate::source::gray`) every processed frame lost its tracks and became a keyframe, so 0
-    /// keeps the keyframes every earlier demo figure was measured on.
+    /// keeps the keyframes every earlier demo figure was measured on. With 0 the tracker is not
+    /// run: the demo (seed 0, alone on the 2-core machine) took 101.6 s with it, 91.7 s without.
     pub fn demo() -> Self {
         let mut c = Self::default();
         c.keyframes.min_disparity_px = 0.0;

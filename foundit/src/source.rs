@@ -193,6 +193,9 @@ pub fn drive(
     });
     let size = config.submap.keyframes.max(1);
     let stride = config.keyframes.frame_stride.max(1);
+    // `min_disparity_px <= 0`: every processed frame is a keyframe, whatever its tracks; the
+    // tracker is not run.
+    let every_frame = config.keyframes.min_disparity_px <= 0.0;
     let mut overlap: Option<SourceFrame> = None;
     let mut pending: Vec<SourceFrame> = Vec::new();
     // A submap added but not saved yet (see the module docs).
@@ -205,7 +208,9 @@ pub fn drive(
                 "the map ends with frame {index}, which the input no longer has"
             ))
         })?;
-        selector.process(&gray(f.rgb.width, f.rgb.height, &f.rgb.data))?;
+        if !every_frame {
+            selector.process(&gray(f.rgb.width, f.rgb.height, &f.rgb.data))?;
+        }
         overlap = Some(f);
         next = index + stride;
         stats.resumed = true;
@@ -236,8 +241,10 @@ pub fn drive(
         stats.read_s += t.elapsed().as_secs_f64();
         stats.frames += 1;
         let t = Instant::now();
-        let g = gray(frame.rgb.width, frame.rgb.height, &frame.rgb.data);
-        let decision = selector.process(&g)?;
+        let is_keyframe = every_frame || {
+            let g = gray(frame.rgb.width, frame.rgb.height, &frame.rgb.data);
+            selector.process(&g)?.is_keyframe()
+        };
         stats.keyframe_s += t.elapsed().as_secs_f64();
         next += stride;
         progress(Progress {
@@ -246,7 +253,7 @@ pub fn drive(
             keyframes: mapper.keyframes().len() + pending.len(),
             submaps: mapper.submap_count(),
         });
-        if !decision.is_keyframe() {
+        if !is_keyframe {
             continue;
         }
         stats.keyframes += 1;

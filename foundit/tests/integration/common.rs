@@ -1,4 +1,5 @@
-//! Helpers shared by the modules: the peer interpreter and the `foundit` binary.
+//! Helpers shared by the modules: the peer interpreter, the `foundit` binary, and mapping a
+//! stretch of the simulator's trajectory with its oracles.
 
 #![allow(clippy::unwrap_used)] // test code: a panic is a failed test
 
@@ -52,4 +53,41 @@ pub fn run_err(args: &[&str]) -> String {
     let out = run(args);
     assert!(!out.status.success(), "foundit {args:?} should fail");
     String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// Maps `poses` of the simulated world with the GFM oracle and a hashing label embedder under
+/// `config` (its camera height set to the trajectory's); returns the mapper, the drive's
+/// counters and the map folder (removed when dropped).
+pub fn map_sim(
+    sw: &foundit::commands::SimWorld,
+    poses: &[sim::TrajectoryPose],
+    mut config: foundit::Config,
+) -> (
+    foundit::Mapper,
+    foundit::source::DriveStats,
+    tempfile::TempDir,
+) {
+    use sim::LabelEmbedder;
+    let labels = sim::HashingEmbedder::new(sim::HashingEmbedder::DEFAULT_DIM).unwrap();
+    let gfm = sim::GfmOracle::new(sim::GfmParams::default()).unwrap();
+    let encoder = sim::EncoderOracle::new(labels.clone(), foundit::demo::demo_encoder_params(0));
+    config.mapping.camera_height_m = sw.camera_height;
+    let dir = tempfile::tempdir().unwrap();
+    let mut mapper = foundit::Mapper::create(
+        config,
+        foundit::Anchoring::Projective,
+        dir.path(),
+        labels.dim(),
+    )
+    .unwrap();
+    let run = foundit::sim_source::SimRun {
+        world: &sw.world,
+        intrinsics: sw.intrinsics,
+        poses,
+        gfm: Some(&gfm),
+        encoder: &encoder,
+        pose_book: foundit::sim_source::PoseBook::default(),
+    };
+    let stats = run.run(&mut mapper, |_, _| {}).unwrap();
+    (mapper, stats, dir)
 }

@@ -49,3 +49,23 @@ fn sim_frames_keep_their_tracks_and_the_disparity_test_decides() {
     assert!(skipped >= 10, "{decisions:?}");
     assert!(!by_disparity.is_empty() && by_disparity.iter().all(|m| *m > 50.0));
 }
+
+/// The driver: `min_disparity_px = 0` (the demo's `Config::demo`) takes every processed frame,
+/// VGGT-SLAM's 50 px fewer.
+#[test]
+fn zero_disparity_takes_every_processed_frame() {
+    let sw = SimWorld::new(0).unwrap();
+    let counts: Vec<(usize, usize)> = [foundit::Config::demo(), foundit::Config::default()]
+        .into_iter()
+        .map(|config| {
+            let (_, stats, _dir) = crate::common::map_sim(&sw, &sw.poses[300..420], config);
+            (stats.frames, stats.keyframes)
+        })
+        .collect();
+    eprintln!("frames, keyframes: {counts:?}");
+    // 120 frames at stride 2: 60 processed; measured 60 and 43 keyframes (43: the first frame,
+    // 41 by disparity and 1 re-seeded, as in the test above)
+    assert_eq!(counts[0], (60, 60), "{counts:?}");
+    assert_eq!(counts[1].0, 60, "{counts:?}");
+    assert!(counts[1].1 < 55 && counts[1].1 > 20, "{counts:?}");
+}

@@ -7,33 +7,18 @@
 
 use foundit::commands::SimWorld;
 use foundit::demo::trajectory_alignment;
-use foundit::sim_source::{PoseBook, SimRun};
-use foundit::{Anchoring, Config, Mapper};
-use sim::{EncoderOracle, GfmOracle, GfmParams, HashingEmbedder, LabelEmbedder};
+use foundit::{Config, Mapper};
+
+use crate::common::map_sim;
 
 fn run(
     poses: &[sim::TrajectoryPose],
     sw: &SimWorld,
     loops: usize,
 ) -> (Mapper, f64, tempfile::TempDir) {
-    let labels = HashingEmbedder::new(HashingEmbedder::DEFAULT_DIM).unwrap();
-    let gfm = GfmOracle::new(GfmParams::default()).unwrap();
-    let encoder = EncoderOracle::new(labels.clone(), foundit::demo::demo_encoder_params(0));
     let mut config = Config::default();
-    config.mapping.camera_height_m = sw.camera_height;
     config.graph.loops_per_submap = loops;
-    let dir = tempfile::tempdir().unwrap();
-    let mut mapper =
-        Mapper::create(config, Anchoring::Projective, dir.path(), labels.dim()).unwrap();
-    let run = SimRun {
-        world: &sw.world,
-        intrinsics: sw.intrinsics,
-        poses,
-        gfm: Some(&gfm),
-        encoder: &encoder,
-        pose_book: PoseBook::default(),
-    };
-    run.run(&mut mapper, |_, _| {}).unwrap();
+    let (mapper, _, dir) = map_sim(sw, poses, config);
     let (_, report) = trajectory_alignment(&mapper).unwrap();
     (mapper, report.ate_rmse_m, dir)
 }
