@@ -20,6 +20,23 @@ pub struct KeyframeConfig {
     pub frame_stride: usize,
 }
 
+impl KeyframeConfig {
+    /// The keyframe selector's parameters (`gfm::keyframe`): these values, the tracker's
+    /// defaults for the rest.
+    pub fn selector_params(&self) -> gfm::keyframe::KeyframeParams {
+        let defaults = gfm::keyframe::KeyframeParams::default();
+        gfm::keyframe::KeyframeParams {
+            min_disparity: self.min_disparity_px as f32,
+            min_tracks: self.min_tracks,
+            corners: gfm::keyframe::CornerParams {
+                max_corners: self.max_corners,
+                ..defaults.corners
+            },
+            ..defaults
+        }
+    }
+}
+
 impl Default for KeyframeConfig {
     fn default() -> Self {
         Self {
@@ -418,6 +435,25 @@ mod tests {
         assert!(text.contains("min_disparity_px"));
         let back = Config::from_toml(&text, "default").expect("parse");
         assert_eq!(back, Config::default());
+    }
+
+    #[test]
+    fn the_selector_gets_the_keyframe_settings() {
+        let k = KeyframeConfig {
+            min_disparity_px: 30.0,
+            max_corners: 250,
+            min_tracks: 7,
+            frame_stride: 3,
+        };
+        let p = k.selector_params();
+        assert_eq!(p.min_disparity, 30.0);
+        assert_eq!(p.corners.max_corners, 250);
+        assert_eq!(p.min_tracks, 7);
+        let d = gfm::keyframe::KeyframeParams::default();
+        assert_eq!(
+            (p.lk, p.corners.min_distance),
+            (d.lk, d.corners.min_distance)
+        );
     }
 
     #[test]

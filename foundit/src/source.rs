@@ -20,7 +20,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use gfm::GrayImage;
-use gfm::keyframe::{KeyframeParams, KeyframeSelector};
+use gfm::keyframe::KeyframeSelector;
 use nalgebra::{Isometry3, Matrix4};
 
 use crate::pipeline::{Anchoring, KeyframeInput, Mapper, PipelineError, Result, SubmapInput};
@@ -135,18 +135,11 @@ impl DriveStats {
     }
 }
 
-/// Luminance in [0, 255] (Rec. 601 weights) for the keyframe tracker, whose track-loss threshold
-/// ([`gfm::keyframe::LkParams::min_eigen_threshold`]) is OpenCV's, on 8-bit intensities.
+/// Luminance in [0, 255] for the keyframe tracker ([`gfm::gray_from_rgb`]: its track-loss
+/// threshold, [`gfm::keyframe::LkParams::min_eigen_threshold`], is OpenCV's, on 8-bit
+/// intensities).
 pub fn gray(width: u32, height: u32, rgb: &[u8]) -> GrayImage {
-    let data = rgb
-        .chunks_exact(3)
-        .map(|p| 0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2]))
-        .collect();
-    GrayImage {
-        width: width as usize,
-        height: height as usize,
-        data,
-    }
+    gfm::gray_from_rgb(width as usize, height as usize, rgb)
 }
 
 /// Runs `source` through keyframe selection, batching, `models` and `mapper` to the end of the
@@ -181,16 +174,7 @@ pub fn drive(
         )));
     }
     let config = mapper.config().clone();
-    let defaults = KeyframeParams::default();
-    let mut selector = KeyframeSelector::new(KeyframeParams {
-        min_disparity: config.keyframes.min_disparity_px as f32,
-        min_tracks: config.keyframes.min_tracks,
-        corners: gfm::keyframe::CornerParams {
-            max_corners: config.keyframes.max_corners,
-            ..defaults.corners
-        },
-        ..defaults
-    });
+    let mut selector = KeyframeSelector::new(config.keyframes.selector_params());
     let size = config.submap.keyframes.max(1);
     let stride = config.keyframes.frame_stride.max(1);
     // `min_disparity_px <= 0`: every processed frame is a keyframe, whatever its tracks; the

@@ -38,20 +38,27 @@ impl RgbImage {
 
     /// Luminance in [0, 255] as `f32` (ITU-R BT.601 weights, as OpenCV's RGB2GRAY).
     pub fn to_gray(&self) -> GrayImage {
-        let data = self
-            .data
-            .chunks_exact(3)
-            .map(|p| 0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2]))
-            .collect();
-        GrayImage {
-            width: self.width,
-            height: self.height,
-            data,
-        }
+        gray_from_rgb(self.width, self.height, &self.data)
     }
 }
 
-/// A single-channel `f32` image, row-major.
+/// Luminance in [0, 255] as `f32` of interleaved 8-bit RGB (`width x height`, row-major; ITU-R
+/// BT.601 weights, as OpenCV's RGB2GRAY), the scale the keyframe tracker's thresholds expect
+/// ([`crate::keyframe::LkParams::min_eigen_threshold`]). A trailing partial pixel is ignored.
+pub fn gray_from_rgb(width: usize, height: usize, rgb: &[u8]) -> GrayImage {
+    let data = rgb
+        .chunks_exact(3)
+        .map(|p| 0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2]))
+        .collect();
+    GrayImage {
+        width,
+        height,
+        data,
+    }
+}
+
+/// A single-channel `f32` image, row-major. The keyframe tracker expects intensities in [0, 255]
+/// ([`RgbImage::to_gray`], [`gray_from_rgb`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct GrayImage {
     /// Columns.
@@ -229,5 +236,18 @@ mod tests {
         assert!(big.data.iter().all(|&v| v == 77));
         let small = resize_bicubic_u8(&img, 2, 3).unwrap();
         assert!(small.data.iter().all(|&v| v == 77));
+    }
+
+    #[test]
+    fn gray_is_on_the_8_bit_scale() {
+        // white, black, pure red / green / blue: BT.601 weights times 255
+        let rgb = vec![255, 255, 255, 0, 0, 0, 255, 0, 0, 0, 255, 0, 0, 0, 255];
+        let g = gray_from_rgb(5, 1, &rgb);
+        let want = [255.0, 0.0, 0.299 * 255.0, 0.587 * 255.0, 0.114 * 255.0];
+        for (a, b) in g.data.iter().zip(want) {
+            assert!((a - b).abs() < 1e-3, "{:?}", g.data);
+        }
+        let img = RgbImage::new(5, 1, rgb).unwrap();
+        assert_eq!(img.to_gray(), g);
     }
 }

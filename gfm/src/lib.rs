@@ -55,7 +55,7 @@ pub mod runtime;
 pub mod segmenter;
 
 pub use error::{GfmError, Result};
-pub use image::{GrayImage, RgbImage};
+pub use image::{GrayImage, RgbImage, gray_from_rgb};
 pub use manifest::{ModelFamily, ModelManifest};
 pub use runtime::{
     ExecutionProvider, InputTensor, Model, ProviderFallback, Runtime, RuntimeConfig,

@@ -7,17 +7,13 @@
 
 use foundit::commands::SimWorld;
 use foundit::config::KeyframeConfig;
-use gfm::keyframe::{KeyframeDecision, KeyframeParams, KeyframeSelector};
+use gfm::keyframe::{KeyframeDecision, KeyframeSelector};
 
 #[test]
 fn sim_frames_keep_their_tracks_and_the_disparity_test_decides() {
     let sw = SimWorld::new(0).unwrap();
     let defaults = KeyframeConfig::default();
-    let mut selector = KeyframeSelector::new(KeyframeParams {
-        min_disparity: defaults.min_disparity_px as f32,
-        min_tracks: defaults.min_tracks,
-        ..KeyframeParams::default()
-    });
+    let mut selector = KeyframeSelector::new(defaults.selector_params());
     // 60 processed frames at the default stride, from the middle of the trajectory
     let decisions: Vec<KeyframeDecision> = (0..60)
         .map(|i| {
