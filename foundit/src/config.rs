@@ -196,17 +196,18 @@ pub struct MappingConfig {
     /// first submap from its ground-plane fit (the simulator's robot: 0.9 m).
     pub camera_height_m: f64,
     /// Refine the GFM's keyframe poses inside each submap by aligning every keyframe's depth to
-    /// its predecessor's (point-to-plane ICP on block points, `sl4_graph::icp`), the submap's
-    /// first frame held fixed ([`crate::pipeline::refine_keyframe_poses`]). Projective maps only;
-    /// a submap whose relative keyframe poses are not rigid is left as the GFM gave it.
+    /// its predecessor's, and to keyframes farther along ([`MappingConfig::refine_skips`])
+    /// (point-to-plane ICP on block points, `sl4_graph::icp`), the submap's first frame held
+    /// fixed ([`crate::pipeline::refine_keyframe_poses`]). Projective maps only; a submap whose
+    /// relative keyframe poses are not rigid is left as the GFM gave it.
     ///
     /// On by default. Measured on `foundit demo` seeds 0 / 1 / 2 with the shape prior (off ->
-    /// on): ATE 0.030 -> 0.019, 0.020 -> 0.016, 0.023 -> 0.016 m; within-submap keyframe error
-    /// (RMS, seed 0) 13 -> 6 mm and 4.4 -> 3.4 mrad; object strict recall 0.587 -> 0.825, 0.504
-    /// -> 0.513, 0.565 -> 0.730 (the heart's 5 cm washers, a third of the objects, need about
-    /// 1 cm: Clio's containment test ignores the box rotation); about 5.5 ms per submap. Before
-    /// the shape prior the first submap's distortion dominated and it did not pay (ATE 0.078 ->
-    /// 0.065 m, strict recall 0.381 -> 0.333 on seed 0).
+    /// on, consecutive pairs only): ATE 0.030 -> 0.019, 0.020 -> 0.016, 0.023 -> 0.016 m;
+    /// within-submap keyframe error (RMS, seed 0) 13 -> 6 mm and 4.4 -> 3.4 mrad; object strict
+    /// recall 0.587 -> 0.825, 0.504 -> 0.513, 0.565 -> 0.730 (the heart's 5 cm washers, a third
+    /// of the objects, need about 1 cm: Clio's containment test ignores the box rotation); about
+    /// 5.5 ms per submap. Before the shape prior the first submap's distortion dominated and it
+    /// did not pay (ATE 0.078 -> 0.065 m, strict recall 0.381 -> 0.333 on seed 0).
     pub refine_keyframes: bool,
     /// Block size (pixels) of the points the refinement aligns (each the mean of the block's
     /// pixels, sampled every [`MappingConfig::refine_pixel_step`]).
@@ -215,7 +216,10 @@ pub struct MappingConfig {
     pub refine_pixel_step: usize,
     /// Every n-th block of the moving frame takes part in its alignment (in both directions).
     pub refine_source_step: usize,
-    /// Gauss-Newton iterations of one keyframe pair's alignment at most.
+    /// Gauss-Newton iterations of one consecutive keyframe pair's alignment at most. Default 3:
+    /// with the skip edges' pose graph, 4 gave the same relative-pose error on the refinement
+    /// test (5.05 mm, 2.37 mrad against 5.08 mm, 2.36 mrad with 3) for about 0.5 ms more per
+    /// submap.
     pub refine_iterations: usize,
     /// Sigma of a block point along its normal, relative to its depth. Larger than the depth
     /// noise of a block mean: neighbouring residuals are correlated (shared normals, blocks that
@@ -228,6 +232,29 @@ pub struct MappingConfig {
     /// Sigma of the GFM's relative translation between consecutive keyframes, relative to the
     /// median depth of the pair (the submap's unit is arbitrary).
     pub refine_prior_translation: f64,
+    /// Skip edges of the refinement: keyframe `j` is also aligned to keyframe `j + k` for each
+    /// `k` listed (values below 2 are ignored) and each `j` that is a multiple of `k`, and the
+    /// submap's relative poses are solved as a pose graph over all alignments
+    /// ([`crate::pipeline::refine_keyframe_poses`]); empty: the consecutive alignments are
+    /// chained. Default `[2, 4, 8, 16]`: 15 more alignments on a submap of 17 keyframes, every
+    /// keyframe at most 4 alignments from the first instead of up to 16.
+    ///
+    /// Measured on the refinement test (3 submaps of the sim apartment, seed 0,
+    /// `tests/integration/refine.rs`), chained -> default: RMS error of the relative keyframe
+    /// poses 5.66 -> 5.08 mm, 3.79 -> 2.36 mrad (`[2, 4, 8]` 2.40, `[4, 8, 16]` 2.54, denser sets
+    /// down to 2.32 mrad). On `foundit demo` seeds 0 / 1 / 2: ATE 1.83 -> 1.54, 1.32 -> 1.11,
+    /// 1.20 -> 1.03 cm; IoU 0.335 -> 0.353, 0.416 -> 0.437, 0.372 -> 0.386; weak recall 0.929 ->
+    /// 0.937, 0.949 -> 0.957, 0.878 -> 0.896; strict recall 0.889 -> 0.929, 0.786 -> 0.838,
+    /// 0.600 -> 0.574 (the heart's washers, whose strict match needs their in-plane position to
+    /// 1 cm); rooms and paths still met. Cost (criterion, `benches/refine.rs`): 5.3 -> 8.0 ms per
+    /// submap.
+    pub refine_skips: Vec<usize>,
+    /// Gauss-Newton iterations of one skip pair's alignment at most. It starts from the chained
+    /// consecutive alignments, already within a few mrad. Default 2: on the refinement test 1
+    /// gave 2.54 mrad for 6.4 ms per submap, 2 gives 2.36 mrad for 8.0 ms; on `foundit demo` 1
+    /// gave ATE 1.59, 1.12, 1.05 cm and IoU 0.348, 0.434, 0.383 (seeds 0 / 1 / 2), 2 is better
+    /// on each.
+    pub refine_skip_iterations: usize,
 }
 
 impl Default for MappingConfig {
@@ -238,10 +265,12 @@ impl Default for MappingConfig {
             refine_block: 8,
             refine_pixel_step: 2,
             refine_source_step: 1,
-            refine_iterations: 4,
+            refine_iterations: 3,
             refine_point_sigma: 0.005,
             refine_prior_rotation: 0.001,
             refine_prior_translation: 0.001,
+            refine_skips: vec![2, 4, 8, 16],
+            refine_skip_iterations: 2,
         }
     }
 }

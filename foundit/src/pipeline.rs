@@ -25,13 +25,13 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
-use nalgebra::{Isometry3, Matrix4, Point3, Rotation3, Vector3};
+use nalgebra::{Isometry3, Matrix4, Matrix6, Point3, Rotation3, Vector3};
 use places::{GroundPoint, PlacesLayer, Route, SubmapId, SubmapObservation};
 use regions::PlaceStat;
 use serde::{Deserialize, Serialize};
 use sl4_graph::{
-    AutoFactor, BetweenFactor, FactorGraph, GaussianNoise, Key, LmParams, NoiseModel, Optimizer,
-    PriorFactor, SL4, ShapeFactor, SimilarityPriorResidual, Values,
+    AutoFactor, BetweenFactor, FactorGraph, GaussianNoise, Key, LieGroup, LmParams, NoiseModel,
+    Optimizer, PriorFactor, SE3, SL4, ShapeFactor, SimilarityPriorResidual, Values,
 };
 
 use crate::config::Config;
@@ -513,6 +513,13 @@ pub struct RefineReport {
     pub mean_overlap: f64,
     /// Whether the submap's relative keyframe poses were rigid (refinable) at all.
     pub rigid: bool,
+    /// Skip pairs (`j`, `j + k`) tried ([`crate::config::MappingConfig::refine_skips`]).
+    pub skip_pairs: usize,
+    /// Skip pairs aligned (they join the pose graph).
+    pub skip_aligned: usize,
+    /// Whether the pose graph over the consecutive and skip alignments was solved (else the
+    /// consecutive alignments were chained).
+    pub graph_solved: bool,
 }
 
 /// `a⁻¹ b` as a rigid transform, when it is one (a GFM's poses inside one submap differ by rigid
@@ -565,12 +572,25 @@ fn par_map<T: Sync, R: Send>(items: &[T], threads: usize, f: &(impl Fn(&T) -> R 
 
 /// Within-submap refinement of the keyframe poses (`submap_from_camera`): each keyframe's depth
 /// (pixels with confidence above `threshold`) is aligned to its predecessor's by point-to-plane
-/// ICP ([`sl4_graph::icp::align`], block points, a prior around the GFM's relative pose), and
-/// the poses are chained from the first keyframe, which keeps its pose (the overlap frame the
-/// previous submap is aligned to): `P'_0 = P_0`, `P'_j = P'_{j-1} T_{j-1 <- j}`. A pair that
-/// does not align keeps the GFM's relative pose; a submap whose relative poses are not rigid is
-/// left unchanged. The depth maps of a GFM are far more self-consistent than its per-frame
-/// poses (which drift along the batch), so this removes most of that drift.
+/// ICP ([`sl4_graph::icp::align`], block points, a prior around the GFM's relative pose). The
+/// depth maps of a GFM are far more self-consistent than its per-frame poses (which drift along
+/// the batch), so this removes most of that drift.
+///
+/// Chaining the consecutive alignments alone adds up their errors like a random walk (one weakly
+/// observed pitch-and-lift direction per pair). With skip edges
+/// ([`crate::config::MappingConfig::refine_skips`]) keyframe `j` is also aligned to `j + k` (for
+/// each listed `k` and each `j` a multiple of `k`, starting from the chained estimate), and the
+/// relative poses `X_j = C0_from_Cj` are the solution of a pose graph on SE(3): `X_0 = I` held,
+/// one between factor `r = log(Z⁻¹ X_i⁻¹ X_j)` per alignment, where a consecutive pair's `Z` is
+/// its ICP estimate with the information of data and prior together (the GFM's relative pose
+/// with the prior's information alone where the ICP failed), and a skip pair's `Z` its ICP
+/// estimate with the data's information only (its prior, the GFM's sigmas times `sqrt(k)` about
+/// the chain, only steadies the solve). The ICP's information is for a left perturbation
+/// `exp(ξ_L) Z` (target frame); the factor's chart is the right one, `Z exp(ξ_R)`, and since
+/// `exp(ξ_L) Z = Z exp(Ad(Z⁻¹) ξ_L)` the information becomes `Λ_R = Ad(Z)ᵀ Λ_L Ad(Z)`. The graph
+/// is solved by Levenberg-Marquardt from the chain (a failed solve keeps the chain). Then
+/// `P'_j = P_0 X_j`: the first keyframe (the overlap frame the previous submap is aligned to)
+/// keeps its pose. A submap whose relative poses are not rigid is left unchanged.
 pub fn refine_keyframe_poses(
     keyframes: &mut [KeyframeInput],
     threshold: f32,
@@ -649,7 +669,10 @@ fn refine_poses(
     let indexed: Vec<(usize, Isometry3<f64>)> = rel.iter().copied().enumerate().collect();
     let results = par_map(&indexed, threads, &|(j, r)| pair(*j, r));
     let mut overlap = 0.0;
+    let gfm_rel = rel.clone();
+    let mut infos: Vec<Option<Matrix6<f64>>> = Vec::with_capacity(rel.len());
     for (r, res) in rel.iter_mut().zip(results) {
+        infos.push(res.as_ref().map(|res| res.information));
         if let Some(res) = res {
             *r = res.target_from_source;
             report.aligned += 1;
@@ -659,10 +682,125 @@ fn refine_poses(
     if report.aligned > 0 {
         report.mean_overlap = overlap / report.aligned as f64;
     }
+    let skips: Vec<(usize, usize)> = config
+        .refine_skips
+        .iter()
+        .filter(|&&k| k >= 2)
+        .flat_map(|&k| {
+            (0..n)
+                .step_by(k)
+                .filter(move |j| j + k < n)
+                .map(move |j| (j, j + k))
+        })
+        .collect();
+    if skips.is_empty() || report.aligned == 0 {
+        for j in 1..n {
+            poses[j] = poses[j - 1] * rel[j - 1].to_homogeneous();
+        }
+        return report;
+    }
+    let mut chain = vec![Isometry3::identity(); n];
     for j in 1..n {
-        poses[j] = poses[j - 1] * rel[j - 1].to_homogeneous();
+        chain[j] = chain[j - 1] * rel[j - 1];
+    }
+    let skip = |&(a, b): &(usize, usize)| {
+        let z = clouds[a].median_depth()?;
+        let spread = ((b - a) as f64).sqrt();
+        let params = IcpParams {
+            prior_rotation_sigma: config.refine_prior_rotation * spread,
+            prior_translation_sigma: config.refine_prior_translation * z * spread,
+            max_iterations: config.refine_skip_iterations.max(1),
+            ..params.clone()
+        };
+        align(
+            &clouds[a],
+            &clouds[b],
+            &(chain[a].inverse() * chain[b]),
+            &params,
+        )
+        .map(|r| (a, b, r))
+    };
+    let skip_results: Vec<_> = par_map(&skips, threads, &skip)
+        .into_iter()
+        .flatten()
+        .collect();
+    report.skip_pairs = skips.len();
+    report.skip_aligned = skip_results.len();
+    let mut edges: Vec<(usize, usize, Isometry3<f64>, Matrix6<f64>)> =
+        Vec::with_capacity(n + skips.len());
+    for j in 0..n - 1 {
+        let z = clouds[j].median_depth().unwrap_or(1.0);
+        let prior = Matrix6::from_diagonal(&nalgebra::Vector6::new(
+            config.refine_prior_rotation.powi(-2),
+            config.refine_prior_rotation.powi(-2),
+            config.refine_prior_rotation.powi(-2),
+            (config.refine_prior_translation * z).powi(-2),
+            (config.refine_prior_translation * z).powi(-2),
+            (config.refine_prior_translation * z).powi(-2),
+        ));
+        edges.push(match infos[j] {
+            Some(h) => (j, j + 1, rel[j], h + prior),
+            None => (j, j + 1, gfm_rel[j], prior),
+        });
+    }
+    for (a, b, r) in skip_results {
+        edges.push((a, b, r.target_from_source, r.information));
+    }
+    if let Some(solved) = solve_pose_chain(&chain, &edges) {
+        chain = solved;
+        report.graph_solved = true;
+    }
+    let p0 = poses[0];
+    for j in 1..n {
+        poses[j] = p0 * chain[j].to_homogeneous();
     }
     report
+}
+
+fn se3_of(t: &Isometry3<f64>) -> SE3 {
+    SE3::new(
+        t.rotation.to_rotation_matrix().into_inner(),
+        t.translation.vector,
+    )
+}
+
+/// The information `Λ_L` of a left perturbation `exp(ξ_L) Z` as that of the right perturbation
+/// `Z exp(ξ_R)` that [`BetweenFactor`] linearizes: `ξ_L = Ad(Z) ξ_R`, so `Λ_R = Ad(Z)ᵀ Λ_L Ad(Z)`.
+fn right_information(z: &Isometry3<f64>, left: &Matrix6<f64>) -> nalgebra::DMatrix<f64> {
+    let ad = se3_of(z).adjoint();
+    let l = nalgebra::DMatrix::from_column_slice(6, 6, left.as_slice());
+    ad.transpose() * l * ad
+}
+
+/// Solves the pose graph of [`refine_keyframe_poses`]: nodes `X_j` from `initial` (`X_0` held),
+/// one SE(3) between factor per edge `(i, j, Z ≈ X_i⁻¹ X_j, left information)`. `None` when a
+/// factor cannot be built or the optimizer fails.
+fn solve_pose_chain(
+    initial: &[Isometry3<f64>],
+    edges: &[(usize, usize, Isometry3<f64>, Matrix6<f64>)],
+) -> Option<Vec<Isometry3<f64>>> {
+    let node = |j: usize| Key::<SE3>::new(j as u64);
+    let mut graph = FactorGraph::new();
+    let mut values = Values::new();
+    for (j, x) in initial.iter().enumerate() {
+        values.insert(node(j), se3_of(x));
+    }
+    graph.fix(0);
+    for (i, j, z, info) in edges {
+        let noise = GaussianNoise::from_information(&right_information(z, info)).ok()?;
+        graph.add(BetweenFactor::new(node(*i), node(*j), se3_of(z), noise).ok()?);
+    }
+    let solution = sl4_graph::optimize(&graph, values, LmParams::default()).ok()?;
+    (0..initial.len())
+        .map(|j| {
+            let x = solution.values.get(node(j)).ok()?;
+            let rot = Rotation3::from_matrix_eps(&x.rotation, 1e-12, 20, Rotation3::identity());
+            Some(Isometry3::from_parts(
+                nalgebra::Translation3::from(x.translation),
+                nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+            ))
+        })
+        .collect()
 }
 
 impl Mapper {
@@ -1950,7 +2088,68 @@ fn row_major(m: &Matrix4<f64>) -> [f64; 16] {
 
 #[cfg(test)]
 mod tests {
-    use super::percentile;
+    #![allow(clippy::unwrap_used)]
+    use super::{percentile, right_information, se3_of, solve_pose_chain};
+    use nalgebra::{DVector, Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3};
+    use sl4_graph::{LieGroup, SE3};
+
+    fn iso(t: [f64; 3], w: [f64; 3]) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(t[0], t[1], t[2]),
+            UnitQuaternion::from_scaled_axis(Vector3::new(w[0], w[1], w[2])),
+        )
+    }
+
+    /// `exp(ξ_L) Z = Z exp(ξ_R)` with `ξ_L = log(Z exp(ξ_R) Z⁻¹)` computed in the group (not
+    /// from the adjoint): both quadratic forms agree.
+    #[test]
+    fn right_information_is_the_same_quadratic_form() {
+        let z = iso([0.3, -0.2, 0.5], [0.2, -0.4, 0.1]);
+        let a = Matrix6::from_fn(|i, j| {
+            ((i * 7 + j * 3) % 5) as f64 - 2.0 + if i == j { 9.0 } else { 0.0 }
+        });
+        let left = a * a.transpose();
+        let right = right_information(&z, &left);
+        let zg = se3_of(&z);
+        for xi in [
+            [1e-3, -2e-3, 5e-4, 3e-3, 1e-3, -2e-3],
+            [0.0, 0.0, 0.01, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, -0.02, 0.01, 0.0],
+        ] {
+            let xr = DVector::from_column_slice(&xi);
+            let moved = zg.compose(&SE3::exp(&xr)).compose(&zg.inverse());
+            let xl = moved.log6();
+            let ql = (xl.transpose() * left * xl)[0];
+            let qr = (xr.transpose() * &right * &xr)[0];
+            assert!(
+                (ql - qr).abs() <= 1e-9 * ql.abs().max(1e-12),
+                "{ql} vs {qr}"
+            );
+        }
+    }
+
+    /// Three nodes, two confident exact edges (0-1, 0-2) and a wrong consecutive edge (1-2, off
+    /// by 10 mrad and 1 cm) of little weight: the graph, started from the chain through the wrong
+    /// edge, lands on the confident edges' poses (their information is 1e6 times the wrong one's).
+    #[test]
+    fn pose_chain_prefers_the_confident_edges() {
+        let x1 = iso([0.1, 0.0, 0.02], [0.0, 0.01, 0.0]);
+        let x2 = iso([0.2, 0.01, 0.03], [0.005, 0.02, 0.0]);
+        let wrong = x1.inverse() * x2 * iso([0.01, 0.0, 0.0], [0.0, 0.0, 0.01]);
+        let strong = Matrix6::identity() * 1e8;
+        let weak = Matrix6::identity() * 1e2;
+        let edges = [(0, 1, x1, strong), (1, 2, wrong, weak), (0, 2, x2, strong)];
+        let initial = [Isometry3::identity(), x1, x1 * wrong];
+        let solved = solve_pose_chain(&initial, &edges).unwrap();
+        assert_eq!(solved[0], Isometry3::identity());
+        for (got, want) in solved.iter().zip([Isometry3::identity(), x1, x2]) {
+            let d = want.inverse() * got;
+            assert!(
+                d.translation.vector.norm() < 1e-5 && d.rotation.angle() < 1e-5,
+                "{d:?}"
+            );
+        }
+    }
 
     #[test]
     fn percentile_by_nearest_rank() {

@@ -284,6 +284,49 @@ pub fn sim_source_frame(
     })
 }
 
+/// Frames `indices` of a simulator trajectory, rendered and run through the GFM oracle `gfm` as
+/// submap `submap` (its noise, drift and distortion are drawn per submap): the source frames
+/// (rendered metric depth, true pose) and the mapper's keyframes (no embeddings), for experiments
+/// and benches on the geometric stages. An index past the trajectory is an input error.
+pub fn oracle_submap(
+    world: &World,
+    poses: &[TrajectoryPose],
+    intrinsics: &Intrinsics,
+    gfm: &GfmOracle,
+    indices: &[usize],
+    submap: usize,
+) -> Result<(Vec<SourceFrame>, Vec<crate::pipeline::KeyframeInput>)> {
+    let frames = indices
+        .iter()
+        .map(|&i| {
+            let p = poses.get(i).ok_or_else(|| {
+                PipelineError::Input(format!(
+                    "frame {i} is past the trajectory's {} poses",
+                    poses.len()
+                ))
+            })?;
+            let f = sim::render(world, intrinsics, &p.world_from_camera);
+            sim_source_frame(i, f, p.world_from_camera, intrinsics)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let encoder = EncoderOracle::new(sim::HashingEmbedder::default(), Default::default());
+    let models = SimModels {
+        world,
+        intrinsics: *intrinsics,
+        gfm: Some(gfm),
+        encoder: &encoder,
+        pose_book: PoseBook::default(),
+        pose_book_file: None,
+    };
+    let geometry = models.geometry(&frames, submap)?;
+    let keyframes = frames
+        .iter()
+        .zip(geometry)
+        .map(|(f, g)| f.keyframe(g, Vec::new()))
+        .collect();
+    Ok((frames, keyframes))
+}
+
 /// The simulator's oracles as [`Models`]: the GFM oracle (projective submaps, as from VGGT) or,
 /// with `gfm: None`, the frame's own depth and pose (posed RGB-D, e.g. a TUM sequence the
 /// simulator wrote); ground masks and image embeddings from the simulator's ground truth at the
@@ -516,6 +559,42 @@ mod tests {
             "{} runs",
             r.runs.len()
         );
+    }
+
+    /// The oracle submap's keyframes carry their frames' true poses and the GFM oracle's depth
+    /// (the true depth times the submap's scale, up to the oracle's 1 % noise); an index past
+    /// the trajectory is an input error, not a panic.
+    #[test]
+    fn oracle_submap_keyframes_and_a_bad_index() {
+        let world = World::generate(&WorldParams::default()).unwrap();
+        let poses = world.trajectory(&TrajectoryParams::default()).unwrap();
+        let k = Intrinsics::default();
+        let gfm = GfmOracle::new(sim::GfmParams::default()).unwrap();
+        let (frames, kfs) = oracle_submap(&world, &poses, &k, &gfm, &[400, 402, 404], 2).unwrap();
+        assert_eq!((frames.len(), kfs.len()), (3, 3));
+        for (f, kf) in frames.iter().zip(&kfs) {
+            assert_eq!(kf.frame_index, f.index);
+            assert_eq!(
+                kf.gt_world_from_camera,
+                Some(poses[f.index].world_from_camera)
+            );
+            let truth = f.depth.as_ref().unwrap();
+            let mut r: Vec<f64> = truth
+                .iter()
+                .zip(&kf.depth)
+                .filter(|(t, d)| t.is_finite() && **t > 0.0 && d.is_finite())
+                .map(|(t, d)| f64::from(*d) / f64::from(*t))
+                .collect();
+            r.sort_by(f64::total_cmp);
+            let (lo, mid, hi) = (r[r.len() / 10], r[r.len() / 2], r[9 * r.len() / 10]);
+            // 1 % noise: the 10th and 90th percentiles of the ratio lie within 1.3 sigma
+            assert!(
+                hi / mid - 1.0 < 0.02 && 1.0 - lo / mid < 0.02,
+                "{lo} {mid} {hi}"
+            );
+        }
+        let err = oracle_submap(&world, &poses, &k, &gfm, &[poses.len()], 0).unwrap_err();
+        assert!(matches!(err, PipelineError::Input(_)), "{err}");
     }
 
     /// The segmenter's answer from the ids kept with the pose equals the answer from a fresh

@@ -57,6 +57,24 @@ pub struct FrameGeometry {
     pub submap_from_camera: Matrix4<f64>,
 }
 
+impl SourceFrame {
+    /// The mapper's keyframe: this frame's image and pose with the geometry model's output `g`
+    /// and the image `embedding` (empty for an overlap frame already in the memory).
+    pub fn keyframe(&self, g: FrameGeometry, embedding: Vec<f32>) -> KeyframeInput {
+        KeyframeInput {
+            frame_index: self.index,
+            rgb: self.rgb.clone(),
+            depth: g.depth,
+            confidence: g.confidence,
+            ground: g.ground,
+            intrinsics: g.intrinsics,
+            submap_from_camera: g.submap_from_camera,
+            embedding,
+            gt_world_from_camera: self.world_from_camera,
+        }
+    }
+}
+
 /// Frames by index.
 pub trait FrameSource {
     /// Number of frames, when known (for progress).
@@ -349,17 +367,7 @@ fn emit(
         } else {
             models.embed(f)?
         };
-        keyframes.push(KeyframeInput {
-            frame_index: f.index,
-            rgb: f.rgb.clone(),
-            depth: g.depth,
-            confidence: g.confidence,
-            ground: g.ground,
-            intrinsics: g.intrinsics,
-            submap_from_camera: g.submap_from_camera,
-            embedding,
-            gt_world_from_camera: f.world_from_camera,
-        });
+        keyframes.push(f.keyframe(g, embedding));
     }
     let encoder_ms = t.elapsed().as_secs_f64() * 1e3;
     mapper.add_submap(SubmapInput {
