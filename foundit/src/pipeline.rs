@@ -540,11 +540,16 @@ fn rigid_between(a: &Matrix4<f64>, b: &Matrix4<f64>) -> Option<Isometry3<f64>> {
     {
         return None;
     }
-    let rot = Rotation3::from_matrix_eps(&r, 1e-12, 20, Rotation3::identity());
-    Some(Isometry3::from_parts(
-        nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+    Some(isometry(&r, &Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)])))
+}
+
+/// The rigid transform of a (numerically) orthonormal rotation matrix and a translation.
+fn isometry(r: &nalgebra::Matrix3<f64>, t: &Vector3<f64>) -> Isometry3<f64> {
+    let rot = Rotation3::from_matrix_eps(r, 1e-12, 20, Rotation3::identity());
+    Isometry3::from_parts(
+        nalgebra::Translation3::from(*t),
         nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
-    ))
+    )
 }
 
 /// `items.iter().map(f)` on up to `threads` scoped threads (contiguous chunks, order kept).
@@ -658,13 +663,18 @@ fn refine_poses(
         .unwrap_or(1)
         .clamp(1, 2);
     let clouds: Vec<BlockCloud> = par_map(&frames[..n], threads, &cloud);
+    // each pair's parameters: the prior's translation sigma is relative to its median depth
+    let pair_params: Vec<Option<IcpParams>> = clouds[..n.saturating_sub(1)]
+        .iter()
+        .map(|c| {
+            Some(IcpParams {
+                prior_translation_sigma: config.refine_prior_translation * c.median_depth()?,
+                ..params.clone()
+            })
+        })
+        .collect();
     let pair = |j: usize, r: &Isometry3<f64>| {
-        let z = clouds[j].median_depth()?;
-        let params = IcpParams {
-            prior_translation_sigma: config.refine_prior_translation * z,
-            ..params.clone()
-        };
-        align(&clouds[j], &clouds[j + 1], r, &params)
+        align(&clouds[j], &clouds[j + 1], r, pair_params[j].as_ref()?)
     };
     let indexed: Vec<(usize, Isometry3<f64>)> = rel.iter().copied().enumerate().collect();
     let results = par_map(&indexed, threads, &|(j, r)| pair(*j, r));
@@ -704,13 +714,13 @@ fn refine_poses(
         chain[j] = chain[j - 1] * rel[j - 1];
     }
     let skip = |&(a, b): &(usize, usize)| {
-        let z = clouds[a].median_depth()?;
+        let first = pair_params[a].as_ref()?;
         let spread = ((b - a) as f64).sqrt();
         let params = IcpParams {
-            prior_rotation_sigma: config.refine_prior_rotation * spread,
-            prior_translation_sigma: config.refine_prior_translation * z * spread,
+            prior_rotation_sigma: first.prior_rotation_sigma * spread,
+            prior_translation_sigma: first.prior_translation_sigma * spread,
             max_iterations: config.refine_skip_iterations.max(1),
-            ..params.clone()
+            ..first.clone()
         };
         align(
             &clouds[a],
@@ -729,15 +739,15 @@ fn refine_poses(
     let mut edges: Vec<(usize, usize, Isometry3<f64>, Matrix6<f64>)> =
         Vec::with_capacity(n + skips.len());
     for j in 0..n - 1 {
-        let z = clouds[j].median_depth().unwrap_or(1.0);
-        let prior = Matrix6::from_diagonal(&nalgebra::Vector6::new(
-            config.refine_prior_rotation.powi(-2),
-            config.refine_prior_rotation.powi(-2),
-            config.refine_prior_rotation.powi(-2),
-            (config.refine_prior_translation * z).powi(-2),
-            (config.refine_prior_translation * z).powi(-2),
-            (config.refine_prior_translation * z).powi(-2),
-        ));
+        // a frame without block points has no alignment: its GFM pose with the GFM's sigmas
+        // (the translation's relative to a unit depth)
+        let prior = pair_params[j]
+            .as_ref()
+            .unwrap_or(&IcpParams {
+                prior_translation_sigma: config.refine_prior_translation,
+                ..params.clone()
+            })
+            .prior_information();
         edges.push(match infos[j] {
             Some(h) => (j, j + 1, rel[j], h + prior),
             None => (j, j + 1, gfm_rel[j], prior),
@@ -794,11 +804,7 @@ fn solve_pose_chain(
     (0..initial.len())
         .map(|j| {
             let x = solution.values.get(node(j)).ok()?;
-            let rot = Rotation3::from_matrix_eps(&x.rotation, 1e-12, 20, Rotation3::identity());
-            Some(Isometry3::from_parts(
-                nalgebra::Translation3::from(x.translation),
-                nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
-            ))
+            Some(isometry(&x.rotation, &x.translation))
         })
         .collect()
 }
@@ -2126,6 +2132,14 @@ mod tests {
                 "{ql} vs {qr}"
             );
         }
+    }
+
+    /// A submap without keyframes, or with one, has no pair to refine (and does not panic).
+    #[test]
+    fn refinement_of_an_empty_or_single_keyframe_submap() {
+        let config = crate::config::MappingConfig::default();
+        let r = super::refine_keyframe_poses(&mut [], 0.5, &config);
+        assert_eq!((r.pairs, r.aligned, r.skip_pairs), (0, 0, 0));
     }
 
     /// Three nodes, two confident exact edges (0-1, 0-2) and a wrong consecutive edge (1-2, off

@@ -125,6 +125,18 @@ impl Default for IcpParams {
     }
 }
 
+impl IcpParams {
+    /// Information of the prior about the initial pose, in [`IcpResult::information`]'s
+    /// coordinates `(ω, v)`: `diag(σ_r⁻², σ_r⁻², σ_r⁻², σ_t⁻², σ_t⁻², σ_t⁻²)`.
+    pub fn prior_information(&self) -> Matrix6<f64> {
+        let (r, t) = (
+            1.0 / self.prior_rotation_sigma.powi(2),
+            1.0 / self.prior_translation_sigma.powi(2),
+        );
+        Matrix6::from_diagonal(&Vector6::new(r, r, r, t, t, t))
+    }
+}
+
 /// A depth frame reduced to block points with normals (see the module doc).
 #[derive(Clone, Debug)]
 pub struct BlockCloud {
@@ -336,11 +348,7 @@ pub fn align(
     if src.len() < params.min_pairs {
         return None;
     }
-    let mut prior = Matrix6::zeros();
-    for k in 0..3 {
-        prior[(k, k)] = 1.0 / params.prior_rotation_sigma.powi(2);
-        prior[(k + 3, k + 3)] = 1.0 / params.prior_translation_sigma.powi(2);
-    }
+    let prior = params.prior_information();
     let mut t = *initial;
     let mut last = None;
     let mut assoc: Vec<(Vector3<f64>, Vector3<f64>, f64)> = Vec::with_capacity(src.len());
@@ -441,6 +449,21 @@ mod tests {
             }
         }
         out
+    }
+
+    #[test]
+    fn prior_information_is_the_inverse_variances() {
+        let p = IcpParams {
+            prior_rotation_sigma: 0.002,
+            prior_translation_sigma: 0.05,
+            ..IcpParams::default()
+        };
+        let info = p.prior_information();
+        for k in 0..6 {
+            let want = if k < 3 { 250_000.0 } else { 400.0 };
+            assert!((info[(k, k)] - want).abs() < 1e-6 * want, "{info}");
+        }
+        assert_eq!(info.iter().filter(|x| **x != 0.0).count(), 6);
     }
 
     #[test]
