@@ -37,6 +37,64 @@ pub struct DemoOptions {
     pub config: Config,
     /// Only the first this many frames of the trajectory (all when `None`).
     pub frames: Option<usize>,
+    /// Evaluate the finished map an earlier demo run left in `out/map` instead of mapping again
+    /// (a query-time ablation: the object and region query settings of `config` replace the
+    /// map's, and its cached object queries are dropped). The map must have been made with the
+    /// same seed, frames and labels, and `config`'s mapping-time sections must equal the map's;
+    /// otherwise a typed input error. The timing figures are the map's own.
+    pub reuse_map: bool,
+}
+
+/// Reopens the finished demo map in `map_dir` for [`DemoOptions::reuse_map`]: checks that it was
+/// made by the demo with `source` (seed, frames, labels) and with `config`'s mapping-time
+/// settings, then installs `config`'s query-time ones ([`Mapper::set_query_config`], saved).
+/// Returns the map, the keyframes' true poses and the run's counts (of the `frames` frames of the
+/// trajectory every `keyframes.frame_stride`-th was processed, as the map is finished).
+fn reopen_demo_map(
+    map_dir: &Path,
+    source: &serde_json::Value,
+    config: &Config,
+    frames: usize,
+) -> Result<(Mapper, PoseBook, crate::source::DriveStats)> {
+    let bad = |why: String| {
+        PipelineError::Input(format!(
+            "cannot reuse the map in {}: {why}; run the demo without reusing it",
+            map_dir.display()
+        ))
+    };
+    if !map_dir.join("map.json").exists() {
+        return Err(bad("there is no map".into()));
+    }
+    let mut mapper = Mapper::open(map_dir)?;
+    if mapper.source() != source {
+        return Err(bad(format!(
+            "it was made by {} (this run: {source})",
+            mapper.source()
+        )));
+    }
+    if !mapper.is_finished() {
+        return Err(bad("its mapping did not finish".into()));
+    }
+    let mut mapping = config.clone();
+    mapping.memory = mapper.config().memory;
+    mapping.regions = mapper.config().regions;
+    if &mapping != mapper.config() {
+        return Err(bad(
+            "it was made with other mapping settings (only [memory] and [regions] may differ)"
+                .into(),
+        ));
+    }
+    let pose_book = PoseBook::load(&map_dir.join(crate::commands::SIM_POSES_FILE))?;
+    mapper.set_query_config(config.memory, config.regions);
+    mapper.save()?;
+    mapper.save_cache()?;
+    let stats = crate::source::DriveStats {
+        frames: frames.div_ceil(mapper.config().keyframes.frame_stride.max(1)),
+        keyframes: mapper.keyframes().len(),
+        submaps: mapper.submap_count(),
+        ..Default::default()
+    };
+    Ok((mapper, pose_book, stats))
 }
 
 /// Object metrics (Clio protocol) plus per-query outcomes.
@@ -305,15 +363,6 @@ pub fn run_demo(opts: &DemoOptions, labels: &Labels, mut log: impl FnMut(&str)) 
     })?;
     let encoder = EncoderOracle::new(labels, demo_encoder_params(opts.seed));
     let map_dir = opts.out.join("map");
-    if map_dir.exists() {
-        std::fs::remove_dir_all(&map_dir).map_err(io(&map_dir))?;
-    }
-    let mut mapper = Mapper::create(
-        config.clone(),
-        Anchoring::Projective,
-        &map_dir,
-        labels.dim(),
-    )?;
     // how the map was made, so that the query commands reopen it with the demo's models
     let source = crate::commands::MapSource {
         format: crate::commands::InputFormat::Sim,
@@ -325,33 +374,55 @@ pub fn run_demo(opts: &DemoOptions, labels: &Labels, mut log: impl FnMut(&str)) 
             posed: false,
         }),
     };
-    mapper.set_source(
-        serde_json::to_value(&source).map_err(|e| PipelineError::Input(e.to_string()))?,
-    );
-    let pose_book = PoseBook::default();
-    let run = SimRun {
-        world: &world,
-        intrinsics,
-        poses: &poses,
-        gfm: Some(&gfm),
-        encoder: &encoder,
-        pose_book: pose_book.clone(),
-    };
-    let mut last = 0usize;
-    let stats = run.run(&mut mapper, |i, n| {
-        if i * 10 / n.max(1) != last * 10 / n.max(1) || i == n {
-            log(&format!("mapping: frame {i}/{n}"));
+    let source = serde_json::to_value(&source).map_err(|e| PipelineError::Input(e.to_string()))?;
+    let poses_file = map_dir.join(crate::commands::SIM_POSES_FILE);
+    let (mut mapper, pose_book, stats) = if opts.reuse_map {
+        let (mapper, pose_book, stats) = reopen_demo_map(&map_dir, &source, &config, poses.len())?;
+        log(&format!(
+            "reusing the map in {}: {} keyframes in {} submaps, {} places",
+            map_dir.display(),
+            stats.keyframes,
+            stats.submaps,
+            mapper.places().len()
+        ));
+        (mapper, pose_book, stats)
+    } else {
+        if map_dir.exists() {
+            std::fs::remove_dir_all(&map_dir).map_err(io(&map_dir))?;
         }
-        last = i;
-    })?;
-    // the keyframes' true poses, which the segmenter oracle renders at query time
-    pose_book.save(&map_dir.join(crate::commands::SIM_POSES_FILE))?;
-    log(&format!(
-        "mapped {} keyframes in {} submaps, {} places",
-        stats.keyframes,
-        stats.submaps,
-        mapper.places().len()
-    ));
+        let mut mapper = Mapper::create(
+            config.clone(),
+            Anchoring::Projective,
+            &map_dir,
+            labels.dim(),
+        )?;
+        mapper.set_source(source);
+        let pose_book = PoseBook::default();
+        let run = SimRun {
+            world: &world,
+            intrinsics,
+            poses: &poses,
+            gfm: Some(&gfm),
+            encoder: &encoder,
+            pose_book: pose_book.clone(),
+        };
+        let mut last = 0usize;
+        let stats = run.run(&mut mapper, |i, n| {
+            if i * 10 / n.max(1) != last * 10 / n.max(1) || i == n {
+                log(&format!("mapping: frame {i}/{n}"));
+            }
+            last = i;
+        })?;
+        // the keyframes' true poses, which the segmenter oracle renders at query time
+        pose_book.save(&poses_file)?;
+        log(&format!(
+            "mapped {} keyframes in {} submaps, {} places",
+            stats.keyframes,
+            stats.submaps,
+            mapper.places().len()
+        ));
+        (mapper, pose_book, stats)
+    };
 
     // Alignment of the map to the ground truth (ATE).
     let (align, trajectory) = trajectory_alignment(&mapper)?;

@@ -52,6 +52,11 @@ enum Command {
         /// what those frames saw).
         #[arg(long)]
         frames: Option<usize>,
+        /// Evaluate the finished map an earlier run left in --out instead of mapping again: the
+        /// [memory] and [regions] settings of --config replace the map's (a query-time ablation);
+        /// the seed, --frames, --labels and every other setting must be those it was made with.
+        #[arg(long)]
+        reuse_map: bool,
     },
     /// Map an input into a map folder; rerunning on the same folder continues where it stopped.
     Map {
@@ -431,6 +436,7 @@ fn main() -> anyhow::Result<()> {
             minilm_dir,
             python,
             frames,
+            reuse_map,
         } => {
             let config = match config {
                 Some(p) => Config::load_over(&p, &Config::demo())?,
@@ -458,6 +464,7 @@ fn main() -> anyhow::Result<()> {
                 out: out.clone(),
                 config,
                 frames,
+                reuse_map,
             };
             let m = run_demo(&opts, &labels, |s| eprintln!("{s}"))?;
             println!(

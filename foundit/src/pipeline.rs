@@ -1101,6 +1101,16 @@ impl Mapper {
         &self.loops
     }
 
+    /// Replaces the query-time settings (object queries, region queries) of the map's
+    /// configuration and drops the cached object queries, which were answered with the old ones.
+    /// The mapping-time sections stay as the map was made. [`Self::save`] writes the new
+    /// configuration.
+    pub fn set_query_config(&mut self, memory: memory::QueryConfig, regions: regions::Params) {
+        self.config.memory = memory;
+        self.config.regions = regions;
+        self.memory.set_config(memory);
+    }
+
     /// The object memory, mutably (queries).
     pub fn memory_mut(&mut self) -> &mut memory::ObjectMemory {
         &mut self.memory

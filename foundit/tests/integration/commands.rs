@@ -623,4 +623,91 @@ fn the_demo_map_answers_queries_in_a_new_process() {
     }
     let r = run_json(&["region", m, "kitchen"]);
     assert!(r["regions"].is_array(), "{r}");
+
+    // `--reuse-map` evaluates the same map again without mapping: with the same settings every
+    // object figure and answer is the first run's (the walk is deterministic and the cache was
+    // dropped, so each query ran again: its segmenter calls are counted anew).
+    fn demo<'a>(seed: &'a str, out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+        let mut args = vec![
+            "demo",
+            "--seed",
+            seed,
+            "--frames",
+            "150",
+            "--labels",
+            "hashing",
+            "--out",
+            out,
+            "--reuse-map",
+        ];
+        args.extend_from_slice(extra);
+        args
+    }
+    let again = run(&demo("0", o, &[]));
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(stderr.contains("reusing the map"), "{stderr}");
+    assert!(!stderr.contains("mapping: frame"), "{stderr}");
+    let reused: Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    for key in [
+        "strict_recall",
+        "weak_recall",
+        "iou",
+        "clio",
+        "segmenter_calls",
+    ] {
+        assert_eq!(reused["objects"][key], metrics["objects"][key], "{key}");
+    }
+    for (q, r) in metrics["objects"]["queries"].as_object().unwrap() {
+        assert_eq!(reused["objects"]["queries"][q]["found"], r["found"], "{q}");
+    }
+    for key in ["rooms", "paths", "trajectory", "agent", "map"] {
+        assert_eq!(reused[key], metrics[key], "{key}");
+    }
+    // the paper's four components come from the map as saved (its save and background-write
+    // figures also count the saves that followed the first run's metrics)
+    for key in [
+        "gfm",
+        "geometric_mapping",
+        "object_memory",
+        "places_regions",
+    ] {
+        let t = "timing_ms_per_submap";
+        assert_eq!(reused[t][key], metrics[t][key], "{key}");
+    }
+
+    // A query-time setting takes effect (every box then at least 0.4 m along each axis, and
+    // `foundit query` answers with it from the saved map); a mapping-time one, another seed or a
+    // missing map is refused with the reason, and the map is left as it was.
+    let cfg = tmp.path().join("floor.toml");
+    std::fs::write(&cfg, "[memory]\nmin_extent_m = 0.4\n").unwrap();
+    let c = cfg.to_str().unwrap();
+    let floor = run(&demo("0", o, &["--config", c]));
+    assert!(
+        floor.status.success(),
+        "{}",
+        String::from_utf8_lossy(&floor.stderr)
+    );
+    let (q, _) = &found[0];
+    let v = run_json(&["query", m, q]);
+    for inst in v["instances"].as_array().unwrap() {
+        for e in inst["box"]["extents"].as_array().unwrap() {
+            assert!(e.as_f64().unwrap() >= 0.4 - 1e-9, "{q}: {inst}");
+        }
+    }
+    let map_json = std::fs::read(map.join("map.json")).unwrap();
+    std::fs::write(&cfg, "[submap]\npoint_stride = 3\n").unwrap();
+    let err = run_err(&demo("0", o, &["--config", c]));
+    assert!(err.contains("other mapping settings"), "{err}");
+    let err = run_err(&demo("1", o, &[]));
+    assert!(err.contains("it was made by"), "{err}");
+    assert_eq!(std::fs::read(map.join("map.json")).unwrap(), map_json);
+    let empty = tmp.path().join("empty");
+    let err = run_err(&demo("0", empty.to_str().unwrap(), &[]));
+    assert!(err.contains("there is no map"), "{err}");
 }
