@@ -307,12 +307,18 @@ impl Default for Config {
             // The memory's own defaults (64 calls at most) with a deeper walk: keyframes are taken
             // every ~50 px of flow, so a small object is often far down the candidates (which see
             // it too small or too far to segment at the top). The similarity cutoff is 0.7 of the
-            // best (the memory's: 0.9) and the walk stops after 40 empty calls (the memory's: 20).
+            // best (the memory's: 0.9) and the walk stops after 64 empty calls (the memory's: 20).
             // On `foundit demo` seeds 0 / 1 / 2, 0.8 and 20 ->
             // 0.7 and 40: strict recall 0.825 -> 0.865, 0.513 -> 0.564, 0.730 -> 0.765; weak
             // recall 0.873 -> 0.913, 0.530 -> 0.829, 0.896 -> 0.922 (seed 1's washers of the heart
             // first show at candidate 239, beyond the old cutoff); segmenter calls over the
             // demo's queries 689 -> 1370, 607 -> 1216, 540 -> 1137 (an absent concept costs 40).
+            // The empty-run stop is now the call cap itself (64 empty calls; the walk ends at 64
+            // calls either way): on seed 3 the heart's views rank below 40 empty ones and no
+            // washer was found; 40 -> 64 there: strict recall 0.504 -> 0.720, weak 0.536 ->
+            // 0.888, IoU 0.311 -> 0.357. Seeds 0 and 2 are unchanged, seed 1 strict 0.838 ->
+            // 0.846, weak 0.957 -> 0.966, IoU 0.437 -> 0.438; segmenter calls 1585 -> 1735,
+            // 1394 -> 1572, 1332 -> 1489 (an absent concept costs 64).
             // Once a query is found, the walk goes on to 0.7 of the first detection's similarity
             // (`found_score_ratio`; the memory's: off): the best views for a small object often
             // show what stands around it. Seeds 0 / 1 / 2, off -> 0.7: strict recall 0.873 ->
@@ -341,7 +347,7 @@ impl Default for Config {
             memory: memory::QueryConfig {
                 min_score_ratio: 0.7,
                 found_score_ratio: 0.7,
-                max_consecutive_empty: 40,
+                max_consecutive_empty: 64,
                 min_extent_m: 0.03,
                 cloud: memory::cloud::CloudParams {
                     plane_depth: true,
