@@ -11,8 +11,9 @@
 //! cargo run --release -p memory --example gt_world -- [--seed N] [--store DIR] [--hashing]
 //!     [--config JSON] [--json OUT]
 //! ```
-//! `--config` is a JSON object merged onto foundit's memory defaults (`min_score_ratio` 0.7,
-//! `max_consecutive_empty` 40, the rest `QueryConfig::default()`). The keyframe store is built once per seed under `--store`
+//! `--config` is a JSON object merged onto the walk that foundit's measurements with this example
+//! used (`min_score_ratio` 0.7, `max_consecutive_empty` 40, the rest `QueryConfig::default()`;
+//! foundit's own walk now runs to the 64-call cap). The keyframe store is built once per seed under `--store`
 //! (default `/dev/shm/memgt-s{seed}`, about 1 GB) and reopened on later runs.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::type_complexity)]
 

@@ -577,12 +577,10 @@ impl ObjectMemory {
     }
 
     /// Replaces the configuration and drops every cached query (a cached answer was found with
-    /// the old one); returns how many were dropped.
-    pub fn set_config(&mut self, config: QueryConfig) -> usize {
+    /// the old one).
+    pub fn set_config(&mut self, config: QueryConfig) {
         self.config = config;
-        let n = self.cache.len();
         self.cache.clear();
-        n
     }
 
     /// Embeds `kf.image` with `encoder` (overwriting `kf.embedding`) and inserts it.
