@@ -2,7 +2,8 @@
 //! geometric-mapping time per submap (issue 10's target: < 30 ms per submap of 16 keyframes at
 //! 518 x 294, excluding model inference). Three submaps of the sim apartment (seed 0) through the
 //! GFM oracle, as in `tests/integration/refine.rs`: the consecutive alignments chained
-//! (`refine_skips = []`) and the default pose graph with skip edges.
+//! (`refine_skips = []`), the pose graph with skip edges on depth alone
+//! (`refine_photometric_weight = 0`), and the default (pose graph, depth and intensity).
 //!
 //! `cargo bench -p foundit --bench refine -- --warm-up-time 1 --measurement-time 3`
 #![allow(missing_docs, clippy::unwrap_used, clippy::expect_used)]
@@ -39,8 +40,14 @@ fn bench(c: &mut Criterion) {
     let graph = Config::default().mapping;
     let mut chained = graph.clone();
     chained.refine_skips.clear();
+    let mut depth_only = graph.clone();
+    depth_only.refine_photometric_weight = 0.0;
     let mut group = c.benchmark_group("refine");
-    for (name, cfg) in [("chained", &chained), ("pose_graph", &graph)] {
+    for (name, cfg) in [
+        ("chained", &chained),
+        ("pose_graph_depth_only", &depth_only),
+        ("pose_graph", &graph),
+    ] {
         group.bench_function(format!("three_submaps_of_17_{name}"), |b| {
             b.iter_batched(
                 || subs.clone(),

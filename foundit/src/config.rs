@@ -217,7 +217,7 @@ pub struct MappingConfig {
     /// Every n-th block of the moving frame takes part in its alignment (in both directions).
     pub refine_source_step: usize,
     /// Gauss-Newton iterations of one consecutive keyframe pair's alignment at most. Default 3:
-    /// with the skip edges' pose graph, 4 gave the same relative-pose error on the refinement
+    /// with the skip edges' pose graph on depth alone, 4 gave the same relative-pose error on the refinement
     /// test (5.05 mm, 2.37 mrad against 5.08 mm, 2.36 mrad with 3) for about 0.5 ms more per
     /// submap.
     pub refine_iterations: usize,
@@ -239,7 +239,8 @@ pub struct MappingConfig {
     /// chained. Default `[2, 4, 8, 16]`: 15 more alignments on a submap of 17 keyframes, every
     /// keyframe at most 4 alignments from the first instead of up to 16.
     ///
-    /// Measured on the refinement test (3 submaps of the sim apartment, seed 0,
+    /// Measured on depth alone (before [`MappingConfig::refine_photometric_weight`]) on the
+    /// refinement test (3 submaps of the sim apartment, seed 0,
     /// `tests/integration/refine.rs`), chained -> default: RMS error of the relative keyframe
     /// poses 5.66 -> 5.08 mm, 3.79 -> 2.36 mrad (`[2, 4, 8]` 2.40, `[4, 8, 16]` 2.54, denser sets
     /// down to 2.32 mrad). On `foundit demo` seeds 0 / 1 / 2: ATE 1.83 -> 1.54, 1.32 -> 1.11,
@@ -250,11 +251,32 @@ pub struct MappingConfig {
     /// submap.
     pub refine_skips: Vec<usize>,
     /// Gauss-Newton iterations of one skip pair's alignment at most. It starts from the chained
-    /// consecutive alignments, already within a few mrad. Default 2: on the refinement test 1
-    /// gave 2.54 mrad for 6.4 ms per submap, 2 gives 2.36 mrad for 8.0 ms; on `foundit demo` 1
-    /// gave ATE 1.59, 1.12, 1.05 cm and IoU 0.348, 0.434, 0.383 (seeds 0 / 1 / 2), 2 is better
-    /// on each.
+    /// consecutive alignments, already within a few mrad. Default 2: on the refinement test
+    /// (depth alone) 1 gave 2.54 mrad for 6.4 ms per submap, 2 gives 2.36 mrad for 8.0 ms; on
+    /// `foundit demo` 1 gave ATE 1.59, 1.12, 1.05 cm and IoU 0.348, 0.434, 0.383 (seeds 0 / 1 /
+    /// 2), 2 is better on each.
     pub refine_skip_iterations: usize,
+    /// Weight of the photometric term in the refinement's alignments (`sl4_graph::icp`, module
+    /// doc): each keyframe's image (luma, halved and smoothed) joins its depth, and the residual
+    /// `I_t(π(T q)) - I_s` of textured pixels fixes what the depth leaves weakly observed (a wall
+    /// slides along itself; a small rotation trades for a sideways move). 0 = depth only, as
+    /// before (loop pairs, `GraphConfig::loop_refine_pair`, always use depth only).
+    ///
+    /// Default 0.25 (the term's information discounted for the samples' shared smoothing). On
+    /// the refinement test (`tests/integration/refine.rs`) depth only -> 0.25: RMS error of the
+    /// relative keyframe poses 5.08 -> 1.69 mm, 2.36 -> 0.73 mrad. On `foundit demo` seeds
+    /// 0 / 1 / 2 / 3 / 4 / 5: ATE 1.54 / 1.11 / 1.03 / 1.59 / 1.16 / 1.44 -> 1.36 / 0.80 /
+    /// 0.68 / 1.05 / 0.75 / 0.84 cm (mean 1.31 -> 0.91); strict recall 0.929 / 0.846 / 0.574 /
+    /// 0.720 / 0.937 / 0.621 -> 0.913 / 0.821 / 0.913 / 0.784 / 0.952 / 0.931; IoU 0.353 /
+    /// 0.438 / 0.386 / 0.357 / 0.436 / 0.370 -> 0.393 / 0.446 / 0.433 / 0.364 / 0.447 / 0.426;
+    /// rooms' recall up to 0.031 lower (seed 0: 0.900 -> 0.869), paths unchanged. Weight 1.0 (seeds 0 / 1 / 2, before the
+    /// image was halved) gave ATE 1.28 / 0.88 / 0.78 cm, a little worse than 0.25 then (1.27 /
+    /// 0.88 / 0.69). Cost (criterion, `benches/refine.rs`, three submaps): 9.6 -> 16.9 ms per
+    /// submap (the image's halving and smoothing about half of it, the residuals the rest).
+    pub refine_photometric_weight: f64,
+    /// Smallest smoothed intensity gradient (per pixel, intensity in `[0, 1]`) of a photometric
+    /// sample (`sl4_graph::icp::IcpParams::photo_min_gradient`).
+    pub refine_photometric_min_gradient: f64,
 }
 
 impl Default for MappingConfig {
@@ -271,6 +293,8 @@ impl Default for MappingConfig {
             refine_prior_translation: 0.001,
             refine_skips: vec![2, 4, 8, 16],
             refine_skip_iterations: 2,
+            refine_photometric_weight: 0.25,
+            refine_photometric_min_gradient: 0.003,
         }
     }
 }

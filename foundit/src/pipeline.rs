@@ -579,7 +579,10 @@ fn par_map<T: Sync, R: Send>(items: &[T], threads: usize, f: &(impl Fn(&T) -> R 
 /// (pixels with confidence above `threshold`) is aligned to its predecessor's by point-to-plane
 /// ICP ([`sl4_graph::icp::align`], block points, a prior around the GFM's relative pose). The
 /// depth maps of a GFM are far more self-consistent than its per-frame poses (which drift along
-/// the batch), so this removes most of that drift.
+/// the batch), so this removes most of that drift. With
+/// [`crate::config::MappingConfig::refine_photometric_weight`] > 0 (the default) each alignment
+/// also uses the keyframes' images (`sl4_graph::icp`'s photometric term), which fixes what the
+/// depth leaves weakly observed (a wall sliding along itself).
 ///
 /// Chaining the consecutive alignments alone adds up their errors like a random walk (one weakly
 /// observed pitch-and-lift direction per pair). With skip edges
@@ -601,9 +604,14 @@ pub fn refine_keyframe_poses(
     threshold: f32,
     config: &crate::config::MappingConfig,
 ) -> RefineReport {
-    let frames: Vec<(&[f32], &[f32], &memory::Intrinsics)> = keyframes
+    let frames: Vec<RefineFrame> = keyframes
         .iter()
-        .map(|k| (k.depth.as_slice(), k.confidence.as_slice(), &k.intrinsics))
+        .map(|k| RefineFrame {
+            depth: &k.depth,
+            confidence: &k.confidence,
+            intrinsics: &k.intrinsics,
+            rgb: Some(&k.rgb),
+        })
         .collect();
     let mut poses: Vec<Matrix4<f64>> = keyframes.iter().map(|k| k.submap_from_camera).collect();
     let report = refine_poses(&frames, &mut poses, threshold, config);
@@ -613,9 +621,18 @@ pub fn refine_keyframe_poses(
     report
 }
 
-/// [`refine_keyframe_poses`] on frames given as (depth, confidence, intrinsics) and their poses.
+/// One frame of [`refine_poses`].
+struct RefineFrame<'a> {
+    depth: &'a [f32],
+    confidence: &'a [f32],
+    intrinsics: &'a memory::Intrinsics,
+    /// The image, for the photometric term (`None`: depth only).
+    rgb: Option<&'a memory::RgbImage>,
+}
+
+/// [`refine_keyframe_poses`] on frames and their poses.
 fn refine_poses(
-    frames: &[(&[f32], &[f32], &memory::Intrinsics)],
+    frames: &[RefineFrame],
     poses: &mut [Matrix4<f64>],
     threshold: f32,
     config: &crate::config::MappingConfig,
@@ -640,10 +657,12 @@ fn refine_poses(
         max_iterations: config.refine_iterations,
         point_sigma: config.refine_point_sigma,
         prior_rotation_sigma: config.refine_prior_rotation,
+        photometric_weight: config.refine_photometric_weight,
+        photo_min_gradient: config.refine_photometric_min_gradient,
         ..IcpParams::default()
     };
-    let cloud = |f: &(&[f32], &[f32], &memory::Intrinsics)| {
-        let (depth, conf, k) = *f;
+    let cloud = |f: &RefineFrame| {
+        let (depth, conf, k) = (f.depth, f.confidence, f.intrinsics);
         let cam = Pinhole {
             fx: k.fx,
             fy: k.fy,
@@ -653,9 +672,15 @@ fn refine_poses(
             height: k.height as usize,
             offset: k.pixel_centre.offset(),
         };
-        BlockCloud::new(depth, cam, &params, |i| {
+        let c = BlockCloud::new(depth, cam, &params, |i| {
             conf.get(i).is_some_and(|c| *c > threshold)
-        })
+        });
+        match f.rgb.filter(|_| params.photometric_weight > 0.0) {
+            Some(rgb) if rgb.width == k.width && rgb.height == k.height => {
+                c.with_rgb8(&rgb.data, &params)
+            }
+            _ => c,
+        }
     };
     // Both stages split into contiguous halves over two threads (the clouds, then the pairs).
     let threads = std::thread::available_parallelism()
@@ -1553,18 +1578,12 @@ impl Mapper {
                 self.config.submap.confidence_percentile,
             )
             .unwrap_or(f32::NEG_INFINITY);
-            let frames = [
-                (
-                    gn.depth.as_slice(),
-                    gn.confidence.as_slice(),
-                    &gn.intrinsics,
-                ),
-                (
-                    go.depth.as_slice(),
-                    go.confidence.as_slice(),
-                    &go.intrinsics,
-                ),
-            ];
+            let frames = [gn, go].map(|g| RefineFrame {
+                depth: &g.depth,
+                confidence: &g.confidence,
+                intrinsics: &g.intrinsics,
+                rgb: None,
+            });
             let mut poses = [gn.submap_from_camera, go.submap_from_camera];
             if refine_poses(&frames, &mut poses, thr, &self.config.mapping).aligned == 1 {
                 refined = crate::source::FrameGeometry {

@@ -15,9 +15,13 @@ fn run(
     poses: &[sim::TrajectoryPose],
     sw: &SimWorld,
     loops: usize,
+    photometric: bool,
 ) -> (Mapper, f64, tempfile::TempDir) {
     let mut config = Config::default();
     config.graph.loops_per_submap = loops;
+    if !photometric {
+        config.mapping.refine_photometric_weight = 0.0;
+    }
     let (mapper, _, dir) = map_sim(sw, poses, config);
     let (_, report) = trajectory_alignment(&mapper).unwrap();
     (mapper, report.ate_rmse_m, dir)
@@ -29,9 +33,10 @@ fn revisits_are_closed_and_reduce_trajectory_error() {
     let out = &sw.poses[..200];
     let mut there_and_back: Vec<sim::TrajectoryPose> = out.to_vec();
     there_and_back.extend(out.iter().rev().cloned());
-    let (open, ate_open, _d1) = run(&there_and_back, &sw, 0);
+    // On depth alone the within-submap refinement leaves drift for the closures to remove.
+    let (open, ate_open, _d1) = run(&there_and_back, &sw, 0, false);
     assert!(open.loop_closures().is_empty());
-    let (closed, ate_closed, _d2) = run(&there_and_back, &sw, 2);
+    let (closed, ate_closed, _d2) = run(&there_and_back, &sw, 2, false);
     let loops = closed.loop_closures();
     eprintln!(
         "ATE open chain {ate_open:.4} m, with {} loop closures {ate_closed:.4} m",
@@ -66,4 +71,20 @@ fn revisits_are_closed_and_reduce_trajectory_error() {
     // the map (factors, loops) survives a reopen
     let again = Mapper::open(closed.root()).unwrap();
     assert_eq!(again.loop_closures().len(), loops.len());
+    // With the default photometric term the open chain is already within a few millimetres
+    // (measured 2.6 mm, and 2.7 mm with the closures: their pair measurements are about as
+    // precise as the chain now): the closures are still found and must not cost more than 10 %.
+    let (_, ate_open_ph, _d3) = run(&there_and_back, &sw, 0, true);
+    let (closed_ph, ate_closed_ph, _d4) = run(&there_and_back, &sw, 2, true);
+    eprintln!(
+        "with the photometric term: ATE open chain {ate_open_ph:.4} m, with {} loop closures \
+         {ate_closed_ph:.4} m",
+        closed_ph.loop_closures().len()
+    );
+    assert!(!closed_ph.loop_closures().is_empty());
+    assert!(ate_open_ph < ate_open, "{ate_open_ph} vs {ate_open}");
+    assert!(
+        ate_closed_ph < 1.1 * ate_open_ph,
+        "{ate_closed_ph} vs {ate_open_ph}"
+    );
 }

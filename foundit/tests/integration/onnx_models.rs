@@ -160,9 +160,21 @@ fn an_image_folder_maps_with_an_onnx_model_set() {
     let (models, truth) = model_set(tmp.path());
     let images = image_folder(tmp.path());
     let (models_s, images_s) = (models.to_str().unwrap(), images.to_str().unwrap());
+    // The tiny GFM gives every frame the same depth and the identity pose while the images (the
+    // simulator's renders along its trajectory) move: the photometric term of the keyframe
+    // refinement would follow the images (keyframe 10 moved 1.5 cm with it). This test checks
+    // that the map holds the GFM's output, so the refinement runs on depth alone.
+    let config = tmp.path().join("depth_only.toml");
+    std::fs::write(&config, "[mapping]\nrefine_photometric_weight = 0.0\n").unwrap();
+    let config_s = config.to_str().unwrap();
     let map = tmp.path().join("map");
     let map_s = map.to_str().unwrap();
-    let r = run_json(&map_args(images_s, models_s, map_s, &[]));
+    let r = run_json(&map_args(
+        images_s,
+        models_s,
+        map_s,
+        &["--config", config_s],
+    ));
     eprintln!("map: {r}");
     assert_eq!(r["finished"], true);
     let submaps = r["submaps"].as_u64().unwrap();
@@ -242,7 +254,7 @@ fn an_image_folder_maps_with_an_onnx_model_set() {
         images_s,
         models_s,
         map2_s,
-        &["--max-submaps", "1"],
+        &["--max-submaps", "1", "--config", config_s],
     ));
     assert_eq!(r1["submaps"], 1);
     assert_eq!(r1["finished"], false);

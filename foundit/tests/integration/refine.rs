@@ -2,7 +2,8 @@
 //! oracle's poses carry a planted random-walk drift (`GfmParams::drift_*`, default 3 mm and
 //! 1 mrad per frame), its depth only 1 % noise; aligning each keyframe's depth to its
 //! predecessor's must recover most of the drift, and the default pose graph over skip pairs too
-//! (keyframe `j` to `j + k`) more of it. Errors are measured on the relative poses
+//! (keyframe `j` to `j + k`) more of it, and the photometric term (the keyframes' images) more
+//! than depth alone. Errors are measured on the relative poses
 //! `P_0⁻¹ P_j` (rigid, in submap units) against the ground truth scaled by the submap's scale.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a panic is a failed test
@@ -44,8 +45,11 @@ fn refinement_recovers_most_of_the_planted_drift() {
     let config = Config::default();
     let mut chained = config.mapping.clone();
     chained.refine_skips.clear();
+    let mut depth_only = config.mapping.clone();
+    depth_only.refine_photometric_weight = 0.0;
     let (mut before_t, mut before_r, mut after_t, mut after_r) = (vec![], vec![], vec![], vec![]);
     let (mut chain_t, mut chain_r) = (vec![], vec![]);
+    let (mut depth_t, mut depth_r) = (vec![], vec![]);
     // three submaps of 17 keyframes (every second frame, as the demo's keyframes fall)
     for (sub, start) in [(3usize, 300usize), (7, 900), (11, 1500)] {
         let idx: Vec<usize> = (0..17).map(|i| start + 2 * i).collect();
@@ -79,6 +83,11 @@ fn refinement_recovers_most_of_the_planted_drift() {
         let (ct, cr) = errors(&kfs_chained, &truth, scale);
         chain_t.extend(ct);
         chain_r.extend(cr);
+        let mut kfs_depth = kfs.clone();
+        refine_keyframe_poses(&mut kfs_depth, thr, &depth_only);
+        let (dt, dr) = errors(&kfs_depth, &truth, scale);
+        depth_t.extend(dt);
+        depth_r.extend(dr);
         let t = std::time::Instant::now();
         let report = refine_keyframe_poses(&mut kfs, thr, &config.mapping);
         let ms = t.elapsed().as_secs_f64() * 1e3;
@@ -106,27 +115,36 @@ fn refinement_recovers_most_of_the_planted_drift() {
     }
     let (bt, br, at, ar) = (rms(&before_t), rms(&before_r), rms(&after_t), rms(&after_r));
     let (ct, cr) = (rms(&chain_t), rms(&chain_r));
+    let (dt, dr) = (rms(&depth_t), rms(&depth_r));
     eprintln!(
         "relative-pose RMS error: GFM {:.2} mm {:.2} mrad, chained {:.2} mm {:.2} mrad, \
-         pose graph {:.2} mm {:.2} mrad",
+         pose graph {:.2} mm {:.2} mrad, pose graph on depth alone {:.2} mm {:.2} mrad",
         bt * 1e3,
         br * 1e3,
         ct * 1e3,
         cr * 1e3,
         at * 1e3,
-        ar * 1e3
+        ar * 1e3,
+        dt * 1e3,
+        dr * 1e3
     );
     // The planted drift is ~1-3 cm and 8-11 mrad at a submap's last keyframe (RMS over all
-    // keyframes 14.4 mm, 7.1 mrad). The depth noise (1 %) leaves one rotation-translation
-    // direction of each pair weakly observed, where the prior on the GFM's relative pose keeps
-    // it. Measured with the consecutive alignments chained: 5.7 mm, 3.8 mrad; required: at least
-    // half the translation error and 35 % of the rotation error removed.
+    // keyframes 14.4 mm, 7.1 mrad). Measured with the consecutive alignments chained: 2.66 mm,
+    // 1.63 mrad (on depth alone 5.7 mm, 3.8 mrad); required: at least half the translation error
+    // and 35 % of the rotation error removed.
     assert!(ct < 0.5 * bt, "chained translation {ct} vs {bt}");
     assert!(cr < 0.65 * br, "chained rotation {cr} vs {br}");
-    // With the skip edges' pose graph (the default), measured 5.08 mm, 2.36 mrad: each keyframe
+    // With the skip edges' pose graph (the default), measured 1.69 mm, 0.73 mrad: each keyframe
     // is at most 4 alignments from the first instead of up to 16, so the pairs' errors add up
     // less. Required: a fifth of the chained rotation error removed, translation no worse.
     assert!(ar < 0.8 * cr, "pose-graph rotation {ar} vs chained {cr}");
     assert!(at <= ct, "pose-graph translation {at} vs chained {ct}");
     assert!(at < 0.5 * bt && ar < 0.5 * br, "{at} {ar} vs {bt} {br}");
+    // On depth alone (`refine_photometric_weight = 0`) the same pose graph gives 5.08 mm,
+    // 2.36 mrad: the depth noise (1 %) leaves one rotation-translation direction of each pair
+    // weakly observed (the sim's walls slide along themselves), where the prior on the GFM's
+    // relative pose keeps it; the texture fixes it. Required: the photometric term removes 40 %
+    // of each error.
+    assert!(at < 0.6 * dt, "translation {at} vs depth alone {dt}");
+    assert!(ar < 0.6 * dr, "rotation {ar} vs depth alone {dr}");
 }
