@@ -124,9 +124,12 @@ pub struct IcpParams {
     /// Fewest associated pairs for a result.
     pub min_pairs: usize,
     /// Weight of the photometric term's information (0: off, the default; see the module doc).
-    /// It needs intensities on both clouds ([`BlockCloud::with_intensity`]).
+    /// It needs intensities on both clouds ([`BlockCloud::with_intensity`] or
+    /// [`BlockCloud::with_rgb8`]).
     pub photometric_weight: f64,
-    /// Grid step (full-resolution pixels, even) of the photometric samples of a source frame.
+    /// Grid step (full-resolution pixels; the samples lie on the half-resolution image, so an
+    /// odd step rounds down to even, and 0 or 1 mean 2) of the photometric samples of a source
+    /// frame.
     pub photo_step: usize,
     /// Photometric samples of a source frame at most (spread evenly over the candidates).
     pub photo_max_samples: usize,
