@@ -62,10 +62,13 @@ impl BlockPattern {
                 pair_base.insert((i, j), col_start.len());
                 col_start.extend(std::iter::repeat_n(usize::MAX, dims[j]));
             }
+            let bases: Vec<(usize, usize)> = rows_of[j]
+                .iter()
+                .map(|&i| (i, pair_base[&(i, j)]))
+                .collect();
             for k in 0..dims[j] {
                 let col = offsets[j] + k;
-                for &i in &rows_of[j] {
-                    let base = pair_base[&(i, j)];
+                for &(i, base) in &bases {
                     col_start[base + k] = row_idx.len();
                     let rows = if i == j { k + 1 } else { dims[i] };
                     for r in 0..rows {
@@ -84,7 +87,17 @@ impl BlockPattern {
             symbolic_mat.as_ref(),
             Side::Upper,
             Default::default(),
-            Default::default(),
+            // Supernodal always: the blocks are dense (6 or 15 wide), which supernodes factor
+            // as dense panels. faer's automatic choice took the simplicial factorization for the
+            // ~100-submap SL(4) chains of `foundit demo`, where this one cut the optimization
+            // per submap from 6.0 to 4.1 ms (seed 0, one run each); the `lm` benches on
+            // sphere2500 and a 2000-node SL(4) ring took 1.66 / 0.65 s with it, 1.77 / 0.76 s
+            // without (one run each, within this machine's noise).
+            faer::sparse::linalg::cholesky::CholeskySymbolicParams {
+                supernodal_flop_ratio_threshold:
+                    faer::sparse::linalg::SupernodalThreshold::FORCE_SUPERNODAL,
+                ..Default::default()
+            },
         )
         .map_err(|e| Error::Solver(format!("symbolic factorization: {e:?}")))?;
         Ok(Self {
@@ -203,18 +216,36 @@ impl BlockPattern {
         b: &[f64],
         m: usize,
     ) {
+        if m == 0 {
+            return;
+        }
         for k in 0..self.dims[bj] {
             let start = self.col_start[slot + k];
             let bcol = &b[k * m..(k + 1) * m];
             let rows = if bi == bj { k + 1 } else { self.dims[bi] };
-            for r in 0..rows {
-                let acol = &a[r * m..(r + 1) * m];
-                let mut dot = 0.0;
-                for t in 0..m {
-                    dot += acol[t] * bcol[t];
-                }
-                values[start + r] += dot;
+            for (r, acol) in a.chunks_exact(m).take(rows).enumerate() {
+                values[start + r] += dot(acol, bcol);
             }
         }
     }
+}
+
+/// `Σ_t a[t] b[t]` over four interleaved partial sums (which vectorize; a single running sum is
+/// a chain of dependent additions).
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    let mut acc = [0.0f64; 4];
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
