@@ -226,8 +226,8 @@ fn half(img: &[f32], w: usize, h: usize) -> Vec<f32> {
 fn smooth121(img: &mut [f32], w: usize, h: usize) {
     let mut tmp = img.to_vec();
     for (r, t) in img.chunks_exact(w).zip(tmp.chunks_exact_mut(w)) {
-        for u in 1..w - 1 {
-            t[u] = 0.25 * (r[u - 1] + r[u + 1]) + 0.5 * r[u];
+        for (o, x) in t[1..w - 1].iter_mut().zip(r.windows(3)) {
+            *o = 0.25 * (x[0] + x[2]) + 0.5 * x[1];
         }
     }
     for v in 1..h - 1 {
@@ -236,8 +236,13 @@ fn smooth121(img: &mut [f32], w: usize, h: usize) {
             &tmp[v * w..(v + 1) * w],
             &tmp[(v + 1) * w..(v + 2) * w],
         );
-        for (u, o) in img[v * w..(v + 1) * w].iter_mut().enumerate() {
-            *o = 0.25 * (up[u] + down[u]) + 0.5 * mid[u];
+        for (((o, a), m), b) in img[v * w..(v + 1) * w]
+            .iter_mut()
+            .zip(up)
+            .zip(mid)
+            .zip(down)
+        {
+            *o = 0.25 * (a + b) + 0.5 * m;
         }
     }
     img[..w].copy_from_slice(&tmp[..w]);
@@ -256,17 +261,23 @@ impl PhotoFrame {
         }
         let (x0, y0) = (x as usize, y as usize);
         let (a, b) = (x - x0 as f64, y - y0 as f64);
-        let (w, i) = (self.w, y0 * self.w + x0);
-        let img = &self.intensity;
-        let at = |k: usize| f64::from(img[k]);
+        // the 4 x 4 patch around the corners (rows y0 - 1 .. y0 + 2, columns x0 - 1 .. x0 + 2)
+        let w = self.w;
+        let start = (y0 - 1) * w + x0 - 1;
+        let img = self.intensity.get(start..start + 3 * w + 4)?;
+        let row = |r: usize| -> [f64; 4] {
+            let q = &img[r * w..r * w + 4];
+            [q[0], q[1], q[2], q[3]].map(f64::from)
+        };
+        let p = [row(0), row(1), row(2), row(3)];
         // the four corners' values and central differences
-        let corners = [i, i + 1, i + w, i + w + 1];
+        let corners = [(1, 1), (1, 2), (2, 1), (2, 2)];
         let wts = [(1.0 - a) * (1.0 - b), a * (1.0 - b), (1.0 - a) * b, a * b];
         let (mut val, mut gu, mut gv) = (0.0, 0.0, 0.0);
-        for (k, wt) in corners.into_iter().zip(wts) {
-            val += wt * at(k);
-            gu += wt * 0.5 * (at(k + 1) - at(k - 1));
-            gv += wt * 0.5 * (at(k + w) - at(k - w));
+        for ((r, c), wt) in corners.into_iter().zip(wts) {
+            val += wt * p[r][c];
+            gu += wt * 0.5 * (p[r][c + 1] - p[r][c - 1]);
+            gv += wt * 0.5 * (p[r + 1][c] - p[r - 1][c]);
         }
         // per full-resolution pixel
         Some((val, 0.5 * gu, 0.5 * gv))
@@ -307,10 +318,9 @@ impl BlockCloud {
                     let (mut n, mut sz, mut suz, mut svz) = (0usize, 0f64, 0f64, 0f64);
                     let (mut lo, mut hi) = (f32::INFINITY, 0f32);
                     for v in (by * b..(by + 1) * b).step_by(step) {
-                        let row = v * w;
-                        for u in (bx * b..(bx + 1) * b).step_by(step) {
-                            let i = row + u;
-                            let z = depth[i];
+                        let row = v * w + bx * b;
+                        for (k, &z) in depth[row..row + b].iter().enumerate().step_by(step) {
+                            let (i, u) = (row + k, bx * b + k);
                             if !(z.is_finite() && z > 0.0 && valid(i)) {
                                 continue;
                             }
@@ -418,8 +428,11 @@ impl BlockCloud {
         for (j, out) in halved.chunks_exact_mut(hw).enumerate() {
             let r0 = &rgb[6 * j * w..6 * j * w + 6 * hw];
             let r1 = &rgb[3 * (2 * j + 1) * w..3 * (2 * j + 1) * w + 6 * hw];
-            for (i, o) in out.iter_mut().enumerate() {
-                let (a, b) = (&r0[6 * i..6 * i + 6], &r1[6 * i..6 * i + 6]);
+            for ((o, a), b) in out
+                .iter_mut()
+                .zip(r0.chunks_exact(6))
+                .zip(r1.chunks_exact(6))
+            {
                 let (r, g, bl) = (
                     u32::from(a[0]) + u32::from(a[3]) + u32::from(b[0]) + u32::from(b[3]),
                     u32::from(a[1]) + u32::from(a[4]) + u32::from(b[1]) + u32::from(b[4]),
@@ -626,17 +639,36 @@ fn photometric_term(
         let u = r / c;
         let wr = scale / (1.0 + u * u);
         let jw = y.cross(g);
-        let j = [jw.x, jw.y, jw.z, g.x, g.y, g.z];
-        let mut k = 0;
-        for a in 0..6 {
-            let wa = wr * j[a];
-            g6[a] += wa * r;
-            for jb in &j[a..] {
-                upper[k] += wa * jb;
-                k += 1;
-            }
+        accumulate(
+            &mut upper,
+            &mut g6,
+            &[jw.x, jw.y, jw.z, g.x, g.y, g.z],
+            wr,
+            *r,
+        );
+    }
+    add_upper(hess, grad, &upper, &g6);
+    photo.len()
+}
+
+/// Adds one weighted residual to normal equations kept as an upper triangle: `upper += w j jᵀ`
+/// (row-major, 21 entries) and `g6 += w r j`.
+#[inline]
+fn accumulate(upper: &mut [f64; 21], g6: &mut [f64; 6], j: &[f64; 6], w: f64, r: f64) {
+    let mut k = 0;
+    for a in 0..6 {
+        let wa = w * j[a];
+        g6[a] += wa * r;
+        for jb in &j[a..] {
+            upper[k] += wa * jb;
+            k += 1;
         }
     }
+}
+
+/// Adds the upper triangle `upper` (row-major, 21 entries) of a symmetric 6 x 6 matrix to both
+/// triangles of `hess`, and `g6` to `grad`.
+fn add_upper(hess: &mut Matrix6<f64>, grad: &mut Vector6<f64>, upper: &[f64; 21], g6: &[f64; 6]) {
     let mut k = 0;
     for a in 0..6 {
         grad[a] += g6[a];
@@ -648,7 +680,6 @@ fn photometric_term(
             k += 1;
         }
     }
-    photo.len()
 }
 
 /// Point-to-plane ICP of `source` onto `target` from `initial` (`target_from_source`); see the
@@ -702,17 +733,19 @@ pub fn align(
         let (_, mad, _) = rel.select_nth_unstable_by(k, f64::total_cmp);
         let scale = (1.4826 * *mad).max(params.min_robust_scale) * params.robust_c;
         let mut sq = 0f64;
+        // upper triangle only, mirrored once at the end
+        let (mut upper, mut g6) = ([0f64; 21], [0f64; 6]);
         for (y, n, r_rel) in &assoc {
             let sigma = params.point_sigma * y.z;
             let r = r_rel * y.z / sigma;
             let u = r_rel / scale;
             let wr = 1.0 / (1.0 + u * u);
             let jw = y.cross(n) / sigma;
-            let j = Vector6::new(jw.x, jw.y, jw.z, n.x / sigma, n.y / sigma, n.z / sigma);
-            hess += wr * j * j.transpose();
-            grad += wr * r * j;
+            let j = [jw.x, jw.y, jw.z, n.x / sigma, n.y / sigma, n.z / sigma];
+            accumulate(&mut upper, &mut g6, &j, wr, r);
             sq += r_rel * r_rel;
         }
+        add_upper(&mut hess, &mut grad, &upper, &g6);
         if pairs < params.min_pairs {
             return None;
         }
