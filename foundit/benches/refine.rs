@@ -15,7 +15,9 @@ use foundit::Config;
 use foundit::commands::SimWorld;
 use foundit::pipeline::{KeyframeInput, percentile_in_place, refine_keyframe_poses};
 use foundit::sim_source::oracle_submap;
+use nalgebra::Isometry3;
 use sim::{GfmOracle, GfmParams};
+use sl4_graph::icp::{BlockCloud, IcpParams, Pinhole, align};
 
 /// Keyframes of submaps 3, 7 and 11 (17 keyframes, every second frame) and their confidence
 /// thresholds (the pipeline's 25th percentile).
@@ -62,6 +64,78 @@ fn bench(c: &mut Criterion) {
         });
     }
     group.finish();
+
+    // The refinement's parts on one submap (17 keyframes), one thread: the block clouds with
+    // their images, and the consecutive alignments on them.
+    let (kfs, thr) = &subs[0];
+    let params = IcpParams {
+        block: graph.refine_block,
+        pixel_step: graph.refine_pixel_step,
+        source_step: graph.refine_source_step,
+        max_iterations: graph.refine_iterations,
+        point_sigma: graph.refine_point_sigma,
+        prior_rotation_sigma: graph.refine_prior_rotation,
+        prior_translation_sigma: graph.refine_prior_translation,
+        photometric_weight: graph.refine_photometric_weight,
+        photo_min_gradient: graph.refine_photometric_min_gradient,
+        ..IcpParams::default()
+    };
+    let cloud = |k: &KeyframeInput, photo: bool| {
+        let i = &k.intrinsics;
+        let cam = Pinhole {
+            fx: i.fx,
+            fy: i.fy,
+            cx: i.cx,
+            cy: i.cy,
+            width: i.width as usize,
+            height: i.height as usize,
+            offset: i.pixel_centre.offset(),
+        };
+        let c = BlockCloud::new(&k.depth, cam, &params, |j| {
+            k.confidence.get(j).is_some_and(|c| c > thr)
+        });
+        if photo {
+            c.with_rgb8(&k.rgb.data, &params)
+        } else {
+            c
+        }
+    };
+    let mut parts = c.benchmark_group("refine_parts");
+    parts.bench_function("block_clouds_of_17", |b| {
+        b.iter(|| kfs.iter().map(|k| cloud(k, false)).collect::<Vec<_>>())
+    });
+    parts.bench_function("block_clouds_of_17_with_images", |b| {
+        b.iter(|| kfs.iter().map(|k| cloud(k, true)).collect::<Vec<_>>())
+    });
+    let clouds: Vec<BlockCloud> = kfs.iter().map(|k| cloud(k, true)).collect();
+    let rel: Vec<Isometry3<f64>> = kfs
+        .windows(2)
+        .map(|w| {
+            let m = w[0].submap_from_camera.try_inverse().unwrap() * w[1].submap_from_camera;
+            let r = nalgebra::Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
+            Isometry3::from_parts(
+                nalgebra::Translation3::from(m.fixed_view::<3, 1>(0, 3).into_owned()),
+                nalgebra::UnitQuaternion::from_rotation_matrix(&r),
+            )
+        })
+        .collect();
+    for (name, weight) in [
+        ("depth_only", 0.0),
+        ("with_images", params.photometric_weight),
+    ] {
+        let p = IcpParams {
+            photometric_weight: weight,
+            ..params.clone()
+        };
+        parts.bench_function(format!("align_16_pairs_{name}"), |b| {
+            b.iter(|| {
+                (0..16)
+                    .map(|j| align(&clouds[j], &clouds[j + 1], &rel[j], &p))
+                    .collect::<Vec<_>>()
+            })
+        });
+    }
+    parts.finish();
 }
 
 criterion_group!(benches, bench);

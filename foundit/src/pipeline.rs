@@ -172,11 +172,69 @@ pub struct SubmapTiming {
 /// point in the submap frame, and its projective `submap_from_camera`.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 struct FrameSamples {
-    camera: BTreeMap<usize, (Vector3<f64>, f32)>,
-    submap: BTreeMap<usize, Point3<f64>>,
+    camera: PixelMap<(Vector3<f64>, f32)>,
+    submap: PixelMap<Point3<f64>>,
     submap_from_camera: Matrix4<f64>,
     #[serde(with = "finite_or_neg_inf")]
     threshold: f32,
+}
+
+/// Values by pixel index, sorted by it (the overlap frames' samples come in pixel order, and a
+/// sorted vector is built in one pass where a tree map allocates per node); saved as a map from
+/// pixel index to value, as the `BTreeMap` it replaced was.
+#[derive(Debug, Clone)]
+struct PixelMap<T>(Vec<(usize, T)>);
+
+impl<T> Default for PixelMap<T> {
+    fn default() -> Self {
+        Self(Vec::new())
+    }
+}
+
+impl<T> PixelMap<T> {
+    /// From `(pixel, value)` pairs in any order (sorted here; a later duplicate pixel wins).
+    fn from_pairs(mut pairs: Vec<(usize, T)>) -> Self {
+        if !pairs.is_sorted_by_key(|p| p.0) {
+            pairs.sort_by_key(|p| p.0);
+        }
+        // keep the last of equal pixels, as a map's insertion would
+        let mut out: Vec<(usize, T)> = Vec::with_capacity(pairs.len());
+        for p in pairs {
+            match out.last_mut() {
+                Some(last) if last.0 == p.0 => *last = p,
+                _ => out.push(p),
+            }
+        }
+        Self(out)
+    }
+
+    fn get(&self, pixel: &usize) -> Option<&T> {
+        self.0
+            .binary_search_by_key(pixel, |p| p.0)
+            .ok()
+            .map(|k| &self.0[k].1)
+    }
+
+    fn iter(&self) -> impl Iterator<Item = (&usize, &T)> {
+        self.0.iter().map(|(k, v)| (k, v))
+    }
+
+    fn values(&self) -> impl Iterator<Item = &T> {
+        self.0.iter().map(|(_, v)| v)
+    }
+}
+
+impl<T: Serialize> Serialize for PixelMap<T> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.collect_map(self.0.iter().map(|(k, v)| (k, v)))
+    }
+}
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for PixelMap<T> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let m = BTreeMap::<usize, T>::deserialize(d)?;
+        Ok(Self(m.into_iter().collect()))
+    }
 }
 
 /// `f32` thresholds that may be `-inf` (no confidence) in JSON, which has no infinities.
@@ -502,6 +560,27 @@ pub fn percentile_in_place(values: &mut [f32], p: f64) -> Option<f32> {
     Some(*x)
 }
 
+/// [`percentile_in_place`] at `p` and at `q`, with the second selection on the part of `values`
+/// that the first one left on the second rank's side (after a selection at rank `k` the `k`
+/// smallest values lie before it): about `q / p` of the work of a second full selection when
+/// `q < p`.
+pub fn two_percentiles_in_place(values: &mut [f32], p: f64, q: f64) -> Option<(f32, f32)> {
+    if values.is_empty() {
+        return None;
+    }
+    let last = values.len() - 1;
+    let rank = |p: f64| (((p.clamp(0.0, 100.0) / 100.0) * last as f64).round() as usize).min(last);
+    let (kp, kq) = (rank(p), rank(q));
+    let (lo, x, hi) = values.select_nth_unstable_by(kp, f32::total_cmp);
+    let x = *x;
+    let y = match kq.cmp(&kp) {
+        std::cmp::Ordering::Equal => x,
+        std::cmp::Ordering::Less => *lo.select_nth_unstable_by(kq, f32::total_cmp).1,
+        std::cmp::Ordering::Greater => *hi.select_nth_unstable_by(kq - kp - 1, f32::total_cmp).1,
+    };
+    Some((x, y))
+}
+
 /// What [`refine_keyframe_poses`] did to one submap.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct RefineReport {
@@ -573,6 +652,91 @@ fn par_map<T: Sync, R: Send>(items: &[T], threads: usize, f: &(impl Fn(&T) -> R 
         }
         out
     })
+}
+
+/// One keyframe's share of a submap ([`frame_points`]).
+#[derive(Default)]
+struct FramePoints {
+    ground: Vec<GroundPoint>,
+    other: Vec<Point3<f64>>,
+    /// `(pixel, camera-frame point, confidence, submap point)` of every finite pixel of the grid
+    /// (only when asked for: the overlap frames' scale estimate).
+    samples: Vec<(usize, Vector3<f64>, f32, Point3<f64>)>,
+}
+
+/// Threads for the per-keyframe work of one submap (two: the machine the targets name).
+fn mapping_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|t| t.get())
+        .unwrap_or(1)
+        .clamp(1, 2)
+}
+
+/// The points of keyframe `kf` on the `stride` grid in the submap frame: ground and other points
+/// from the pixels with confidence above `thr` (when `points`), and every finite pixel as a
+/// sample (when `samples`).
+fn frame_points(
+    kf: &KeyframeInput,
+    kf_id: u32,
+    stride: usize,
+    thr: f32,
+    samples: bool,
+    points: bool,
+) -> FramePoints {
+    let mut out = FramePoints::default();
+    let k = &kf.intrinsics;
+    let (w, h) = (k.width as usize, k.height as usize);
+    let off = k.pixel_centre.offset();
+    // x_c = d (x_n, y_n, 1) with the normalized coordinates x_n = (u + off - c_x) / f_x;
+    // the submap point is dehom(M [x_c; 1]) = dehom(d (M_0 x_n + M_1 y_n + M_2) + M_3)
+    // for the columns M_j of `submap_from_camera`: per row the y_n part is shared.
+    let m = &kf.submap_from_camera;
+    let (m0, m1, m2, m3) = (
+        m.column(0).into_owned(),
+        m.column(1).into_owned(),
+        m.column(2).into_owned(),
+        m.column(3).into_owned(),
+    );
+    let xn: Vec<f64> = (0..w)
+        .step_by(stride)
+        .map(|u| (u as f64 + off - k.cx) / k.fx)
+        .collect();
+    if points {
+        let grid = xn.len() * h.div_ceil(stride);
+        out.other.reserve(grid);
+    }
+    for v in (0..h).step_by(stride) {
+        let yn = (v as f64 + off - k.cy) / k.fy;
+        let row_ray = m1 * yn + m2;
+        for (&xn, u) in xn.iter().zip((0..w).step_by(stride)) {
+            let idx = v * w + u;
+            let d = f64::from(kf.depth[idx]);
+            if !(d.is_finite() && d > 0.0) {
+                continue;
+            }
+            let Some(x) = crate::geometry::dehomogenize(&((m0 * xn + row_ray) * d + m3)) else {
+                continue;
+            };
+            let c = kf.confidence[idx];
+            // (pixels come in increasing index order: the maps are bulk-built from them)
+            if samples {
+                out.samples
+                    .push((idx, Vector3::new(xn * d, yn * d, d), c, x));
+            }
+            if !points || c <= thr {
+                continue;
+            }
+            if kf.ground[idx] {
+                out.ground.push(GroundPoint {
+                    position: x,
+                    keyframe: places::KeyframeId(u64::from(kf_id)),
+                });
+            } else {
+                out.other.push(x);
+            }
+        }
+    }
+    out
 }
 
 /// Within-submap refinement of the keyframe poses (`submap_from_camera`): each keyframe's depth
@@ -683,10 +847,7 @@ fn refine_poses(
         }
     };
     // Both stages split into contiguous halves over two threads (the clouds, then the pairs).
-    let threads = std::thread::available_parallelism()
-        .map(|t| t.get())
-        .unwrap_or(1)
-        .clamp(1, 2);
+    let threads = mapping_threads();
     let clouds: Vec<BlockCloud> = par_map(&frames[..n], threads, &cloud);
     // each pair's parameters: the prior's translation sigma is relative to its median depth
     let pair_params: Vec<Option<IcpParams>> = clouds[..n.saturating_sub(1)]
@@ -1250,7 +1411,16 @@ impl Mapper {
         // 1 / stride^2 of them: with n grid values the rank error of a percentile estimate is about
         // sqrt(p (1 - p) / n) (under 0.1 % of the rank for the 16 x 130 x 74 grid of a submap).
         let stride = self.config.submap.point_stride.max(1);
-        let mut grid: Vec<f32> = Vec::new();
+        let mut grid: Vec<f32> = Vec::with_capacity(
+            input
+                .keyframes
+                .iter()
+                .map(|k| {
+                    (k.intrinsics.width as usize).div_ceil(stride)
+                        * (k.intrinsics.height as usize).div_ceil(stride)
+                })
+                .sum(),
+        );
         for kf in &input.keyframes {
             let (w, h) = (kf.intrinsics.width as usize, kf.intrinsics.height as usize);
             for v in (0..h).step_by(stride) {
@@ -1264,11 +1434,12 @@ impl Mapper {
             }
         }
         let max_conf = grid.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let thr = percentile_in_place(&mut grid, self.config.submap.confidence_percentile)
-            .unwrap_or(f32::NEG_INFINITY);
-        let object_thr =
-            percentile_in_place(&mut grid, self.config.submap.object_confidence_percentile)
-                .unwrap_or(f32::NEG_INFINITY);
+        let (thr, object_thr) = two_percentiles_in_place(
+            &mut grid,
+            self.config.submap.confidence_percentile,
+            self.config.submap.object_confidence_percentile,
+        )
+        .unwrap_or((f32::NEG_INFINITY, f32::NEG_INFINITY));
         // A confidence without spread (posed RGB-D: 1 where depth is valid) keeps every pixel
         // rather than none.
         let thr = if thr >= max_conf {
@@ -1281,81 +1452,53 @@ impl Mapper {
             self.last_refine =
                 refine_keyframe_poses(&mut input.keyframes, thr, &self.config.mapping);
         }
-        let mut ground: Vec<GroundPoint> = Vec::new();
-        let mut other: Vec<Point3<f64>> = Vec::new();
         let mut first = FrameSamples::default();
         let mut last = FrameSamples::default();
-        type Sample = (usize, Vector3<f64>, f32, Point3<f64>);
-        let (mut first_px, mut last_px): (Vec<Sample>, Vec<Sample>) = (Vec::new(), Vec::new());
         let nk = input.keyframes.len();
-        for (i, kf) in input.keyframes.iter().enumerate() {
-            let k = &kf.intrinsics;
-            let (w, h) = (k.width as usize, k.height as usize);
-            // The memory id this keyframe will get (the overlap frame keeps its earlier one).
-            let kf_id = if i == 0 && input.shares_first {
-                self.keyframes.last().map(|r| r.memory_id).unwrap_or(0)
-            } else {
-                self.keyframes.len() as u32 + (i - usize::from(input.shares_first)) as u32
-            };
-            let off = k.pixel_centre.offset();
-            // x_c = d (x_n, y_n, 1) with the normalized coordinates x_n = (u + off - c_x) / f_x;
-            // the submap point is dehom(M [x_c; 1]) = dehom(d (M_0 x_n + M_1 y_n + M_2) + M_3)
-            // for the columns M_j of `submap_from_camera`: per row the y_n part is shared.
-            let m = &kf.submap_from_camera;
-            let (m0, m1, m2, m3) = (
-                m.column(0).into_owned(),
-                m.column(1).into_owned(),
-                m.column(2).into_owned(),
-                m.column(3).into_owned(),
-            );
-            let xn: Vec<f64> = (0..w)
-                .step_by(stride)
-                .map(|u| (u as f64 + off - k.cx) / k.fx)
-                .collect();
-            for v in (0..h).step_by(stride) {
-                let yn = (v as f64 + off - k.cy) / k.fy;
-                let row_ray = m1 * yn + m2;
-                for (&xn, u) in xn.iter().zip((0..w).step_by(stride)) {
-                    let idx = v * w + u;
-                    let d = f64::from(kf.depth[idx]);
-                    if !(d.is_finite() && d > 0.0) {
-                        continue;
-                    }
-                    let xc = Point3::new(xn * d, yn * d, d);
-                    let Some(x) = crate::geometry::dehomogenize(&((m0 * xn + row_ray) * d + m3))
-                    else {
-                        continue;
-                    };
-                    // Every finite pixel of the overlap frames takes part in the scale estimate
-                    // (its fall-backs use the unconfident ones); only confident pixels make points.
-                    // (pixels come in increasing index order: the maps are bulk-built below)
-                    for (cond, fs) in [(i == 0, &mut first_px), (i + 1 == nk, &mut last_px)] {
-                        if cond {
-                            fs.push((idx, xc.coords, kf.confidence[idx], x));
-                        }
-                    }
-                    if kf.confidence[idx] <= thr {
-                        continue;
-                    }
-                    // The overlap frame's points were integrated with the previous submap.
-                    if i == 0 && input.shares_first {
-                        continue;
-                    }
-                    if kf.ground[idx] {
-                        ground.push(GroundPoint {
-                            position: x,
-                            keyframe: places::KeyframeId(u64::from(kf_id)),
-                        });
-                    } else {
-                        other.push(x);
-                    }
+        // The memory id each keyframe will get (the overlap frame keeps its earlier one).
+        let ids: Vec<u32> = (0..nk)
+            .map(|i| {
+                if i == 0 && input.shares_first {
+                    self.keyframes.last().map(|r| r.memory_id).unwrap_or(0)
+                } else {
+                    self.keyframes.len() as u32 + (i - usize::from(input.shares_first)) as u32
                 }
+            })
+            .collect();
+        let jobs: Vec<(usize, &KeyframeInput)> = input.keyframes.iter().enumerate().collect();
+        let per_frame = par_map(&jobs, mapping_threads(), &|&(i, kf)| {
+            frame_points(
+                kf,
+                ids[i],
+                stride,
+                thr,
+                // Every finite pixel of the overlap frames takes part in the scale estimate (its
+                // fall-backs use the unconfident ones); only confident pixels make points. The
+                // overlap frame's points were integrated with the previous submap.
+                i == 0 || i + 1 == nk,
+                !(i == 0 && input.shares_first),
+            )
+        });
+        let (n_ground, n_other) = per_frame
+            .iter()
+            .fold((0, 0), |(g, o), f| (g + f.ground.len(), o + f.other.len()));
+        let mut ground: Vec<GroundPoint> = Vec::with_capacity(n_ground);
+        let mut other: Vec<Point3<f64>> = Vec::with_capacity(n_other);
+        let (mut first_px, mut last_px) = (Vec::new(), Vec::new());
+        for (i, f) in per_frame.into_iter().enumerate() {
+            ground.extend(f.ground);
+            other.extend(f.other);
+            if i + 1 == nk {
+                last_px.clone_from(&f.samples);
+            }
+            if i == 0 {
+                first_px = f.samples;
             }
         }
 
         for (fs, px) in [(&mut first, first_px), (&mut last, last_px)] {
-            fs.camera = px.iter().map(|&(i, c, w, _)| (i, (c, w))).collect();
-            fs.submap = px.into_iter().map(|(i, _, _, x)| (i, x)).collect();
+            fs.camera = PixelMap::from_pairs(px.iter().map(|&(i, c, w, _)| (i, (c, w))).collect());
+            fs.submap = PixelMap::from_pairs(px.into_iter().map(|(i, _, _, x)| (i, x)).collect());
         }
         first.submap_from_camera = input.keyframes[0].submap_from_camera;
         first.threshold = thr;
@@ -2124,7 +2267,9 @@ fn row_major(m: &Matrix4<f64>) -> [f64; 16] {
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
-    use super::{percentile, right_information, se3_of, solve_pose_chain};
+    use super::{
+        PixelMap, percentile, right_information, se3_of, solve_pose_chain, two_percentiles_in_place,
+    };
     use nalgebra::{DVector, Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3};
     use sl4_graph::{LieGroup, SE3};
 
@@ -2202,5 +2347,50 @@ mod tests {
         assert_eq!(percentile(v.iter().copied(), 50.0), Some(3.0));
         assert_eq!(percentile(v.iter().copied(), 100.0), Some(5.0));
         assert_eq!(percentile([f32::NAN].into_iter(), 50.0), None);
+    }
+
+    /// A `PixelMap` is saved exactly as the `BTreeMap` of the same pairs (maps written before it
+    /// reopen), reads back equal, and keeps the last of duplicate pixels as a map insertion does.
+    #[test]
+    fn pixel_map_reads_and_writes_as_a_tree_map() {
+        let pairs = vec![(7usize, 1.5f64), (2, -3.0), (9, 0.25), (2, 4.0)];
+        let tree: std::collections::BTreeMap<usize, f64> = pairs.iter().copied().collect();
+        let map = PixelMap::from_pairs(pairs);
+        let json = serde_json::to_string(&map).unwrap();
+        assert_eq!(json, serde_json::to_string(&tree).unwrap());
+        let back: PixelMap<f64> = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.0, map.0);
+        assert_eq!(map.get(&2), Some(&4.0));
+        assert_eq!(map.get(&3), None);
+        assert_eq!(
+            map.values().copied().collect::<Vec<_>>(),
+            vec![4.0, 1.5, 0.25]
+        );
+    }
+
+    /// Both ranks of `two_percentiles_in_place` equal the sorted array's, for a second rank below, equal
+    /// to and above the first, with ties and negative values.
+    #[test]
+    fn two_percentiles_equal_the_sorted_ranks() {
+        let base: Vec<f32> = (0..1001u32)
+            .map(|i| ((i * 7919) % 613) as f32 * 0.5 - 100.0)
+            .collect();
+        let mut sorted = base.clone();
+        sorted.sort_by(f32::total_cmp);
+        let at = |p: f64| sorted[((p / 100.0) * 1000.0).round() as usize];
+        for (p, q) in [
+            (25.0, 5.0),
+            (25.0, 25.0),
+            (25.0, 90.0),
+            (0.0, 100.0),
+            (100.0, 0.0),
+        ] {
+            assert_eq!(
+                two_percentiles_in_place(&mut base.clone(), p, q),
+                Some((at(p), at(q))),
+                "{p} {q}"
+            );
+        }
+        assert_eq!(two_percentiles_in_place(&mut [], 25.0, 5.0), None);
     }
 }
