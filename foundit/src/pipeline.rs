@@ -13,7 +13,8 @@
 //!    shared overlap frame ([`crate::config::AlignmentMethod`]), and every submap a weak shape
 //!    prior ("metric up to a similarity", [`crate::config::GraphConfig::shape_sigma_affine`]) while
 //!    the anchor holds only the first submap's similarity part, so the world's shape is not the
-//!    first submap's distortion; then the SL(4) graph is re-optimized (Levenberg-Marquardt);
+//!    first submap's distortion; then the SL(4) graph is re-optimized (Levenberg-Marquardt; the
+//!    map driver defers this to the loop-closure step, [`Mapper::add_submap_deferred`]);
 //! 3. **object visual memory**: inserts the new keyframes (node = submap, `node_from_camera` = the
 //!    keyframe's projective pose) and moves every node whose transform changed;
 //! 4. **places**: integrates the submap's ground points and deforms earlier submaps' places.
@@ -455,7 +456,8 @@ pub struct Mapper {
     writer_ms_seen: f64,
     /// What the within-submap refinement did to the last submap (not saved).
     last_refine: RefineReport,
-    /// Loop factors were added since the last optimization ([`Mapper::apply_loops`]).
+    /// Loop factors (or a submap, [`Mapper::add_submap_deferred`]) were added since the last
+    /// optimization ([`Mapper::apply_loops`]).
     loops_pending: bool,
     dim: usize,
     source: serde_json::Value,
@@ -1379,7 +1381,23 @@ impl Mapper {
     }
 
     /// Adds one submap: mapping, memory, places (see the module doc).
-    pub fn add_submap(&mut self, mut input: SubmapInput) -> Result<SubmapTiming> {
+    pub fn add_submap(&mut self, input: SubmapInput) -> Result<SubmapTiming> {
+        self.add_submap_with(input, true)
+    }
+
+    /// [`Self::add_submap`] without its pose-graph optimization, which waits for the next
+    /// [`Self::apply_loops`]: for a caller that closes loops right after adding a submap (the
+    /// map driver), so that a submap with closures is optimized once rather than twice. Until
+    /// then the new submap sits where its between factor puts it (the optimization moves it by
+    /// the shape prior's millimetres) and the earlier submaps where they were; call
+    /// [`Self::apply_loops`] before saving or querying. On `foundit demo` (seed 0) 59 of 98
+    /// submaps closed loops; geometric mapping per submap, runs back to back: 27.6 and 30.3 ms
+    /// with `add_submap`, 25.3 and 25.8 ms with this.
+    pub fn add_submap_deferred(&mut self, input: SubmapInput) -> Result<SubmapTiming> {
+        self.add_submap_with(input, false)
+    }
+
+    fn add_submap_with(&mut self, mut input: SubmapInput, optimize: bool) -> Result<SubmapTiming> {
         if input.keyframes.is_empty() {
             return Err(PipelineError::Input(
                 "a submap needs at least one keyframe".into(),
@@ -1560,7 +1578,12 @@ impl Mapper {
             self.factors.push(f);
         }
         self.last_samples = Some(last);
-        let changed = self.optimize()?;
+        let changed = if optimize {
+            self.optimize()?
+        } else {
+            self.loops_pending = true;
+            Vec::new()
+        };
         let t1 = Instant::now();
 
         // 3. Object visual memory (the keyframes' images move into the store).
@@ -1790,8 +1813,9 @@ impl Mapper {
         Ok(Some(closure))
     }
 
-    /// Re-optimizes after the loop closures added since the last call ([`Self::add_loop`]) and
-    /// moves the memory nodes and places of every submap that moved; a no-op when none was added.
+    /// Re-optimizes after the loop closures added since the last call ([`Self::add_loop`]), or
+    /// after a submap added by [`Self::add_submap_deferred`], and moves the memory nodes and
+    /// places of every submap that moved; a no-op when neither was added.
     /// One optimization for all of a submap's closures: each closure's own would move the same
     /// submaps again. The time goes to the last submap's timing, split like a submap's: the
     /// optimization under geometric mapping, the node moves under object memory, the place

@@ -370,7 +370,8 @@ fn emit(
         keyframes.push(f.keyframe(g, embedding));
     }
     let encoder_ms = t.elapsed().as_secs_f64() * 1e3;
-    mapper.add_submap(SubmapInput {
+    // optimized once, with its loop closures (`close_loops` ends in `apply_loops`)
+    mapper.add_submap_deferred(SubmapInput {
         keyframes,
         shares_first,
         gfm_ms,
