@@ -13,11 +13,13 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use foundit::Config;
 use foundit::commands::SimWorld;
-use foundit::pipeline::{KeyframeInput, percentile_in_place, refine_keyframe_poses};
+use foundit::pipeline::{
+    KeyframeInput, icp_camera, percentile_in_place, refine_icp_params, refine_keyframe_poses,
+};
 use foundit::sim_source::oracle_submap;
 use nalgebra::Isometry3;
 use sim::{GfmOracle, GfmParams};
-use sl4_graph::icp::{BlockCloud, IcpParams, Pinhole, align};
+use sl4_graph::icp::{BlockCloud, IcpParams, align};
 
 /// Keyframes of submaps 3, 7 and 11 (17 keyframes, every second frame) and their confidence
 /// thresholds (the pipeline's 25th percentile).
@@ -68,30 +70,9 @@ fn bench(c: &mut Criterion) {
     // The refinement's parts on one submap (17 keyframes), one thread: the block clouds with
     // their images, and the consecutive alignments on them.
     let (kfs, thr) = &subs[0];
-    let params = IcpParams {
-        block: graph.refine_block,
-        pixel_step: graph.refine_pixel_step,
-        source_step: graph.refine_source_step,
-        max_iterations: graph.refine_iterations,
-        point_sigma: graph.refine_point_sigma,
-        prior_rotation_sigma: graph.refine_prior_rotation,
-        prior_translation_sigma: graph.refine_prior_translation,
-        photometric_weight: graph.refine_photometric_weight,
-        photo_min_gradient: graph.refine_photometric_min_gradient,
-        ..IcpParams::default()
-    };
+    let params = refine_icp_params(&graph);
     let cloud = |k: &KeyframeInput, photo: bool| {
-        let i = &k.intrinsics;
-        let cam = Pinhole {
-            fx: i.fx,
-            fy: i.fy,
-            cx: i.cx,
-            cy: i.cy,
-            width: i.width as usize,
-            height: i.height as usize,
-            offset: i.pixel_centre.offset(),
-        };
-        let c = BlockCloud::new(&k.depth, cam, &params, |j| {
+        let c = BlockCloud::new(&k.depth, icp_camera(&k.intrinsics), &params, |j| {
             k.confidence.get(j).is_some_and(|c| c > thr)
         });
         if photo {

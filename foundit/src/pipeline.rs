@@ -556,10 +556,15 @@ pub fn percentile_in_place(values: &mut [f32], p: f64) -> Option<f32> {
     if values.is_empty() {
         return None;
     }
-    let last = values.len() - 1;
-    let k = (((p.clamp(0.0, 100.0) / 100.0) * last as f64).round() as usize).min(last);
+    let k = nearest_rank(values.len(), p);
     let (_, x, _) = values.select_nth_unstable_by(k, f32::total_cmp);
     Some(*x)
+}
+
+/// Sorted index of the `p`-th percentile (0..100) of `len > 0` values, by nearest rank.
+fn nearest_rank(len: usize, p: f64) -> usize {
+    let last = len - 1;
+    (((p.clamp(0.0, 100.0) / 100.0) * last as f64).round() as usize).min(last)
 }
 
 /// [`percentile_in_place`] at `p` and at `q`, with the second selection on the part of `values`
@@ -570,9 +575,7 @@ pub fn two_percentiles_in_place(values: &mut [f32], p: f64, q: f64) -> Option<(f
     if values.is_empty() {
         return None;
     }
-    let last = values.len() - 1;
-    let rank = |p: f64| (((p.clamp(0.0, 100.0) / 100.0) * last as f64).round() as usize).min(last);
-    let (kp, kq) = (rank(p), rank(q));
+    let (kp, kq) = (nearest_rank(values.len(), p), nearest_rank(values.len(), q));
     let (lo, x, hi) = values.select_nth_unstable_by(kp, f32::total_cmp);
     let x = *x;
     let y = match kq.cmp(&kp) {
@@ -796,6 +799,35 @@ struct RefineFrame<'a> {
     rgb: Option<&'a memory::RgbImage>,
 }
 
+/// The ICP parameters of [`refine_keyframe_poses`] from `config` (before each pair's prior
+/// translation sigma is scaled by its median depth).
+pub fn refine_icp_params(config: &crate::config::MappingConfig) -> sl4_graph::icp::IcpParams {
+    sl4_graph::icp::IcpParams {
+        block: config.refine_block.max(1),
+        pixel_step: config.refine_pixel_step.max(1),
+        source_step: config.refine_source_step.max(1),
+        max_iterations: config.refine_iterations,
+        point_sigma: config.refine_point_sigma,
+        prior_rotation_sigma: config.refine_prior_rotation,
+        photometric_weight: config.refine_photometric_weight,
+        photo_min_gradient: config.refine_photometric_min_gradient,
+        ..sl4_graph::icp::IcpParams::default()
+    }
+}
+
+/// The ICP camera of a keyframe's intrinsics.
+pub fn icp_camera(k: &memory::Intrinsics) -> sl4_graph::icp::Pinhole {
+    sl4_graph::icp::Pinhole {
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+        width: k.width as usize,
+        height: k.height as usize,
+        offset: k.pixel_centre.offset(),
+    }
+}
+
 /// [`refine_keyframe_poses`] on frames and their poses.
 fn refine_poses(
     frames: &[RefineFrame],
@@ -803,7 +835,7 @@ fn refine_poses(
     threshold: f32,
     config: &crate::config::MappingConfig,
 ) -> RefineReport {
-    use sl4_graph::icp::{BlockCloud, IcpParams, Pinhole, align};
+    use sl4_graph::icp::{BlockCloud, IcpParams, align};
     let n = frames.len().min(poses.len());
     let mut report = RefineReport {
         pairs: n.saturating_sub(1),
@@ -816,29 +848,10 @@ fn refine_poses(
         return report;
     };
     report.rigid = true;
-    let params = IcpParams {
-        block: config.refine_block.max(1),
-        pixel_step: config.refine_pixel_step.max(1),
-        source_step: config.refine_source_step.max(1),
-        max_iterations: config.refine_iterations,
-        point_sigma: config.refine_point_sigma,
-        prior_rotation_sigma: config.refine_prior_rotation,
-        photometric_weight: config.refine_photometric_weight,
-        photo_min_gradient: config.refine_photometric_min_gradient,
-        ..IcpParams::default()
-    };
+    let params = refine_icp_params(config);
     let cloud = |f: &RefineFrame| {
         let (depth, conf, k) = (f.depth, f.confidence, f.intrinsics);
-        let cam = Pinhole {
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-            width: k.width as usize,
-            height: k.height as usize,
-            offset: k.pixel_centre.offset(),
-        };
-        let c = BlockCloud::new(depth, cam, &params, |i| {
+        let c = BlockCloud::new(depth, icp_camera(k), &params, |i| {
             conf.get(i).is_some_and(|c| *c > threshold)
         });
         match f.rgb.filter(|_| params.photometric_weight > 0.0) {
@@ -1506,11 +1519,15 @@ impl Mapper {
         for (i, f) in per_frame.into_iter().enumerate() {
             ground.extend(f.ground);
             other.extend(f.other);
-            if i + 1 == nk {
-                last_px.clone_from(&f.samples);
-            }
-            if i == 0 {
-                first_px = f.samples;
+            // (one frame is both overlap frames: its samples are copied once)
+            match (i == 0, i + 1 == nk) {
+                (true, true) => {
+                    last_px = f.samples.clone();
+                    first_px = f.samples;
+                }
+                (true, false) => first_px = f.samples,
+                (false, true) => last_px = f.samples,
+                (false, false) => {}
             }
         }
 
