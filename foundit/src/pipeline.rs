@@ -669,12 +669,18 @@ struct FramePoints {
     samples: Vec<(usize, Vector3<f64>, f32, Point3<f64>)>,
 }
 
-/// Threads for the per-keyframe work of one submap (two: the machine the targets name).
+/// Threads for the per-keyframe work of one submap (two: the machine the targets name). Asked of
+/// the system once per process: `available_parallelism` reads the cgroup's CPU quota files on
+/// Linux, and a submap asks several times (about 1.5 % of the refinement's time in a profile of
+/// `foundit demo`).
 fn mapping_threads() -> usize {
-    std::thread::available_parallelism()
-        .map(|t| t.get())
-        .unwrap_or(1)
-        .clamp(1, 2)
+    static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *THREADS.get_or_init(|| {
+        std::thread::available_parallelism()
+            .map(|t| t.get())
+            .unwrap_or(1)
+            .clamp(1, 2)
+    })
 }
 
 /// The points of keyframe `kf` on the `stride` grid in the submap frame: ground and other points
