@@ -149,7 +149,8 @@ pub enum Anchoring {
 pub struct SubmapTiming {
     /// GFM (oracle or model) inference.
     pub gfm: f64,
-    /// Alignment, graph construction and optimization.
+    /// Alignment, graph construction and optimization, with loop-closure retrieval and
+    /// verification.
     pub geometric_mapping: f64,
     /// Keyframe visual-memory bookkeeping (store, node transforms).
     pub object_memory: f64,
@@ -1359,8 +1360,9 @@ impl Mapper {
         }
     }
 
-    /// Adds loop-closure time to the last submap's timing (pair GFM run and verification; the
-    /// re-optimization is timed by [`Self::apply_loops`]).
+    /// Adds loop-closure time to the last submap's timing (the pair GFM run to `gfm`; candidate
+    /// retrieval and verification to geometric mapping; the re-optimization is timed by
+    /// [`Self::apply_loops`]).
     pub fn record_loop_ms(&mut self, gfm_ms: f64, geometric_ms: f64) {
         if let Some(t) = self.timings.last_mut() {
             t.gfm += gfm_ms;
@@ -1694,42 +1696,62 @@ impl Mapper {
             return Vec::new();
         }
         let store = self.memory.store();
-        let current: Vec<&KeyframeRecord> =
-            self.keyframes.iter().filter(|k| k.submap == s).collect();
-        let mut pairs: Vec<LoopCandidate> = Vec::new();
-        for c in &current {
-            let (Ok(ec), Some(pc)) = (store.embedding(c.memory_id), self.camera_centre(c)) else {
+        // the submap's keyframes with an embedding and a camera centre
+        let current: Vec<(&KeyframeRecord, &[f32], Point3<f64>)> = self
+            .keyframes
+            .iter()
+            .filter(|k| k.submap == s)
+            .filter_map(|c| {
+                Some((
+                    c,
+                    store.embedding(c.memory_id).ok()?,
+                    self.camera_centre(c)?,
+                ))
+            })
+            .collect();
+        let old: Vec<&KeyframeRecord> = self
+            .keyframes
+            .iter()
+            .take_while(|k| k.submap + 1 < s)
+            .collect();
+        // (new index, old index, cosine). The earlier keyframes are the outer loop: each
+        // embedding is read once and scored against the submap's (which stay in cache), instead
+        // of the whole matrix once per new keyframe; an old camera centre is computed once, for
+        // the first pair that passes the similarity.
+        let mut pairs: Vec<(usize, usize, f32)> = Vec::new();
+        for (oi, o) in old.iter().enumerate() {
+            let Ok(eo) = store.embedding(o.memory_id) else {
                 continue;
             };
-            for o in self.keyframes.iter().take_while(|k| k.submap + 1 < s) {
-                let Ok(eo) = store.embedding(o.memory_id) else {
-                    continue;
-                };
+            let mut centre: Option<Option<Point3<f64>>> = None;
+            for (ci, (_, ec, pc)) in current.iter().enumerate() {
                 let sim = memory::score::dot(ec, eo);
                 if sim < g.loop_min_similarity {
                     continue;
                 }
-                let Some(po) = self.camera_centre(o) else {
+                let Some(po) = *centre.get_or_insert_with(|| self.camera_centre(o)) else {
                     continue;
                 };
                 if (pc - po).norm() > g.loop_max_distance_m {
                     continue;
                 }
-                pairs.push(LoopCandidate {
-                    new: (*c).clone(),
-                    old: o.clone(),
-                    similarity: sim,
-                });
+                pairs.push((ci, oi, sim));
             }
         }
-        pairs.sort_by(|a, b| b.similarity.total_cmp(&a.similarity));
+        // best first; equal cosines by new keyframe, then earlier keyframe
+        pairs.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(&b.0)).then(a.1.cmp(&b.1)));
         let mut out: Vec<LoopCandidate> = Vec::new();
-        for p in pairs {
+        for (ci, oi, similarity) in pairs {
             if out.len() >= g.loops_per_submap {
                 break;
             }
-            if out.iter().all(|q| q.old.submap != p.old.submap) {
-                out.push(p);
+            let o = old[oi];
+            if out.iter().all(|q| q.old.submap != o.submap) {
+                out.push(LoopCandidate {
+                    new: current[ci].0.clone(),
+                    old: o.clone(),
+                    similarity,
+                });
             }
         }
         out

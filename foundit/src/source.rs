@@ -428,7 +428,9 @@ fn close_loops(
     batch: &[SourceFrame],
     s: usize,
 ) -> Result<usize> {
+    let t = Instant::now();
     let cands = mapper.loop_candidates(s);
+    mapper.record_loop_ms(0.0, t.elapsed().as_secs_f64() * 1e3);
     let mut added = 0usize;
     for (k, c) in cands.iter().enumerate() {
         let Some(new) = batch.iter().find(|f| f.index == c.new.frame_index) else {
