@@ -672,7 +672,7 @@ struct FramePoints {
 
 /// Threads for the per-keyframe work of one submap (two: the machine the targets name). Asked of
 /// the system once per process: `available_parallelism` reads the cgroup's CPU quota files on
-/// Linux, and a submap asks several times (about 1.5 % of the refinement's time in a profile of
+/// Linux, and a submap asks twice (about 1.5 % of the refinement's time in a profile of
 /// `foundit demo`).
 fn mapping_threads() -> usize {
     static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();

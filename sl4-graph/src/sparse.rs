@@ -81,32 +81,6 @@ fn block_order(rows_of: &[BTreeSet<usize>]) -> Vec<usize> {
     perm_inv
 }
 
-/// The pattern of the transpose of the `n x n` CSC pattern `(col_ptr, row_idx)` (rows sorted in
-/// each column).
-fn transpose_pattern(
-    n: usize,
-    col_ptr: &[usize],
-    row_idx: &[usize],
-) -> SymbolicSparseColMat<usize> {
-    let mut count = vec![0usize; n + 1];
-    for &r in row_idx {
-        count[r + 1] += 1;
-    }
-    for i in 0..n {
-        count[i + 1] += count[i];
-    }
-    let t_ptr = count.clone();
-    let mut next = count;
-    let mut t_idx = vec![0usize; row_idx.len()];
-    for j in 0..n {
-        for &r in &row_idx[col_ptr[j]..col_ptr[j + 1]] {
-            t_idx[next[r]] = j;
-            next[r] += 1;
-        }
-    }
-    SymbolicSparseColMat::new_checked(n, n, t_ptr, None, t_idx)
-}
-
 fn is_permutation(p: &[usize]) -> bool {
     let mut seen = vec![false; p.len()];
     p.iter()
@@ -191,7 +165,11 @@ impl BlockPattern {
         // Without a permutation faer's symbolic analysis reads the pattern as the upper triangle
         // (whatever the side), so it gets the transpose of the stored lower pattern; the numeric
         // factorization then reads the lower values as they are.
-        let upper = transpose_pattern(n, &col_ptr, &row_idx);
+        let upper = symbolic_mat
+            .as_ref()
+            .to_row_major()
+            .map_err(|e| Error::Solver(format!("pattern transpose: {e:?}")))?
+            .into_transpose();
         let symbolic = factorize_symbolic_cholesky(
             upper.as_ref(),
             Side::Upper,
@@ -276,9 +254,9 @@ impl BlockPattern {
         self.diag_pos[d]
     }
 
-    /// `x` (caller's order, `n × ncols` column-major) in the stored order, or back (`inverse`).
-    fn permute(&self, x: &[f64], ncols: usize, inverse: bool) -> Vec<f64> {
-        let mut out = vec![0.0; x.len()];
+    /// `x` (caller's order, `n × ncols` column-major) in the stored order, or back (`inverse`),
+    /// written to `out` (same size).
+    fn permute_into(&self, x: &[f64], out: &mut [f64], ncols: usize, inverse: bool) {
         for c in 0..ncols {
             let col = c * self.n;
             for (b, &d) in self.dims.iter().enumerate() {
@@ -290,12 +268,13 @@ impl BlockPattern {
                 out[col + to..col + to + d].copy_from_slice(&x[col + from..col + from + d]);
             }
         }
-        out
     }
 
     /// `xᵀ A x` for the symmetric matrix with values `values` (`x` in the caller's order).
     pub fn quadratic_form(&self, values: &[f64], x: &[f64]) -> f64 {
-        let x = self.permute(x, 1, false);
+        let mut stored = vec![0.0; x.len()];
+        self.permute_into(x, &mut stored, 1, false);
+        let x = stored;
         let mut s = 0.0;
         for j in 0..self.n {
             let range = self.col_ptr[j]..self.col_ptr[j + 1];
@@ -335,10 +314,11 @@ impl BlockPattern {
                 Default::default(),
             )
             .map_err(|e| Error::Solver(format!("numeric Cholesky: {e:?}")))?;
-        let mut stored = self.permute(rhs, ncols, false);
+        let mut stored = vec![0.0; rhs.len()];
+        self.permute_into(rhs, &mut stored, ncols, false);
         let rhs_mat = MatMut::from_column_major_slice_mut(&mut stored, self.n, ncols);
         llt.solve_in_place_with_conj(Conj::No, rhs_mat, par, stack);
-        rhs.copy_from_slice(&self.permute(&stored, ncols, true));
+        self.permute_into(&stored, rhs, ncols, true);
         Ok(())
     }
 
