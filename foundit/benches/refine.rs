@@ -89,6 +89,12 @@ fn bench(c: &mut Criterion) {
         b.iter(|| kfs.iter().map(|k| cloud(k, true)).collect::<Vec<_>>())
     });
     let clouds: Vec<BlockCloud> = kfs.iter().map(|k| cloud(k, true)).collect();
+    // as the pipeline does: each pair's prior translation sigma relative to its source's median
+    // depth
+    let sigma_t: Vec<f64> = clouds
+        .iter()
+        .map(|c| graph.refine_prior_translation * c.median_depth().unwrap())
+        .collect();
     let rel: Vec<Isometry3<f64>> = kfs
         .windows(2)
         .map(|w| {
@@ -104,14 +110,17 @@ fn bench(c: &mut Criterion) {
         ("depth_only", 0.0),
         ("with_images", params.photometric_weight),
     ] {
-        let p = IcpParams {
-            photometric_weight: weight,
-            ..params.clone()
-        };
+        let p: Vec<IcpParams> = (0..16)
+            .map(|j| IcpParams {
+                photometric_weight: weight,
+                prior_translation_sigma: sigma_t[j],
+                ..params.clone()
+            })
+            .collect();
         parts.bench_function(format!("align_16_pairs_{name}"), |b| {
             b.iter(|| {
                 (0..16)
-                    .map(|j| align(&clouds[j], &clouds[j + 1], &rel[j], &p))
+                    .map(|j| align(&clouds[j], &clouds[j + 1], &rel[j], &p[j]))
                     .collect::<Vec<_>>()
             })
         });
