@@ -761,7 +761,7 @@ pub fn query(
 pub fn region(dir: &Path, text: &str, labels_from: &LabelSource) -> Result<Value> {
     let mut m = open_map(dir, labels_from)?;
     m.with_models(|mapper, enc, _, _| {
-        let q = memory::normalize_query(text);
+        let q = memory::query_text(text)?;
         let e = memory::TextEncoder::encode_text(enc, &q)
             .map_err(|e| PipelineError::Input(format!("text encoder: {e}")))?;
         let stats = mapper.place_stats()?;
@@ -794,7 +794,8 @@ pub fn parse_point(s: &str) -> Option<Point3<f64>> {
 
 /// `foundit path MAP --from X,Y,Z --to TEXT|X,Y,Z`: a path on the places graph. A text target is
 /// an object query first (its best instance's box centre), else a region query (the best
-/// region's centroid).
+/// region's centroid). The path runs between the places nearest the two points; `snap_m` gives
+/// the distances from the points to the path's ends.
 pub fn path(dir: &Path, from: &str, to: &str, labels_from: &LabelSource) -> Result<Value> {
     let a = parse_point(from)
         .ok_or_else(|| PipelineError::Input(format!("--from '{from}' is not X,Y,Z")))?;
@@ -816,7 +817,7 @@ pub fn path(dir: &Path, from: &str, to: &str, labels_from: &LabelSource) -> Resu
                         json!({"object": format!("{}#0", o.query), "box": box_json(&i.bbox)}),
                     ),
                     None => {
-                        let q = memory::normalize_query(to);
+                        let q = memory::query_text(to)?;
                         let e = memory::TextEncoder::encode_text(enc, &q)
                             .map_err(|e| PipelineError::Input(format!("text encoder: {e}")))?;
                         let stats = mapper.place_stats()?;
@@ -834,12 +835,20 @@ pub fn path(dir: &Path, from: &str, to: &str, labels_from: &LabelSource) -> Resu
         };
         Ok(match mapper.plan(&a, &b) {
             Route::Unreachable => json!({"status": "unreachable", "target": target}),
-            Route::Found(p) => json!({
-                "status": "found",
-                "target": target,
-                "length_m": p.length,
-                "points": p.points.iter().map(|q| [q.x, q.y, q.z]).collect::<Vec<_>>(),
-            }),
+            Route::Found(p) => {
+                // how far the path's ends lie from the asked points: the route starts and ends at
+                // the places nearest them, which may be far for a point off the mapped floor
+                let snap = |x: &Point3<f64>, end: Option<&Point3<f64>>| {
+                    end.map_or(0.0, |e| (x - e).norm())
+                };
+                json!({
+                    "status": "found",
+                    "target": target,
+                    "length_m": p.length,
+                    "snap_m": {"from": snap(&a, p.points.first()), "to": snap(&b, p.points.last())},
+                    "points": p.points.iter().map(|q| [q.x, q.y, q.z]).collect::<Vec<_>>(),
+                })
+            }
         })
     })
 }
@@ -1005,7 +1014,7 @@ pub fn export(dir: &Path, req: &ExportRequest, labels_from: &LabelSource) -> Res
             // (the same regions as `Mapper::query_regions`, in about half the time each)
             let index = mapper.region_index(mapper.place_stats()?)?;
             for r in &req.regions {
-                let q = memory::normalize_query(r);
+                let q = memory::query_text(r)?;
                 let e = memory::TextEncoder::encode_text(enc, &q)
                     .map_err(|e| PipelineError::Input(format!("text encoder: {e}")))?;
                 answers.push((q, index.query(&e)?));

@@ -405,6 +405,18 @@ pub enum ConfigError {
         #[source]
         source: toml::de::Error,
     },
+    /// A setting is outside its valid range ([`Config::validate`]).
+    #[error("{path}: {key} = {value} is invalid: {why}")]
+    Invalid {
+        /// File (`"configuration"` for one built in code).
+        path: String,
+        /// The setting, `table.key`.
+        key: String,
+        /// Its value.
+        value: String,
+        /// The valid range, or the crate's reason.
+        why: String,
+    },
 }
 
 impl Config {
@@ -434,7 +446,8 @@ impl Config {
         c
     }
 
-    /// Parses TOML; keys not given keep their defaults, unknown keys are an error. The file is
+    /// Parses TOML; keys not given keep their defaults, unknown keys and values out of range
+    /// ([`Self::validate`]) are an error. The file is
     /// merged table by table onto [`Config::default`], so a partial table (`[memory]` with one
     /// key) keeps this configuration's defaults for the rest, not the crate's.
     pub fn from_toml(text: &str, path: &str) -> Result<Self, ConfigError> {
@@ -449,12 +462,91 @@ impl Config {
             source,
         };
         let user: toml::Table = toml::from_str(text).map_err(err)?;
-        let mut base = match toml::Value::try_from(base.clone()) {
-            Ok(toml::Value::Table(t)) => t,
-            _ => return toml::from_str(text).map_err(err),
+        let config: Self = match toml::Value::try_from(base.clone()) {
+            Ok(toml::Value::Table(mut t)) => {
+                merge(&mut t, user);
+                toml::Value::Table(t).try_into().map_err(err)?
+            }
+            _ => toml::from_str(text).map_err(err)?,
         };
-        merge(&mut base, user);
-        toml::Value::Table(base).try_into().map_err(err)
+        config.validate().map_err(|e| match e {
+            ConfigError::Invalid {
+                key, value, why, ..
+            } => ConfigError::Invalid {
+                path: path.to_string(),
+                key,
+                value,
+                why,
+            },
+            other => other,
+        })?;
+        Ok(config)
+    }
+
+    /// Checks every setting against its valid range, so that a typo'd value is refused when the
+    /// configuration is read rather than silently changing a map (a NaN sigma, a percentile of
+    /// 150, a camera below the floor). Counts and strides are at least 1; sigmas, the Huber
+    /// threshold and the camera height finite and `> 0`; weights, gradients and the shape
+    /// sigmas (0 = off) finite and `>= 0`; percentiles in `[0, 100]`; the loop gates in their
+    /// ranges (the distance may be infinite). The `[places]`, `[regions]` and `[memory]` tables
+    /// are checked by their crates' `validate`.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming the first setting out of range (`path` "configuration").
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        use Range::*;
+        let (k, s, m, g) = (&self.keyframes, &self.submap, &self.mapping, &self.graph);
+        #[rustfmt::skip]
+        let reals: [(&str, f64, Range); 18] = [
+            ("keyframes.min_disparity_px", k.min_disparity_px, Finite),
+            ("submap.confidence_percentile", s.confidence_percentile, Percent),
+            ("submap.object_confidence_percentile", s.object_confidence_percentile, Percent),
+            ("mapping.camera_height_m", m.camera_height_m, Positive),
+            ("mapping.refine_point_sigma", m.refine_point_sigma, Positive),
+            ("mapping.refine_prior_rotation", m.refine_prior_rotation, Positive),
+            ("mapping.refine_prior_translation", m.refine_prior_translation, Positive),
+            ("mapping.refine_photometric_weight", m.refine_photometric_weight, NonNegative),
+            ("mapping.refine_photometric_min_gradient", m.refine_photometric_min_gradient, NonNegative),
+            ("graph.between_sigma", g.between_sigma, Positive),
+            ("graph.between_shape_sigma", g.between_shape_sigma, NonNegative),
+            ("graph.prior_sigma", g.prior_sigma, Positive),
+            ("graph.loop_huber", g.loop_huber, Positive),
+            ("graph.loop_min_similarity", f64::from(g.loop_min_similarity), Cosine),
+            ("graph.loop_max_distance_m", g.loop_max_distance_m, Distance),
+            ("graph.loop_min_inlier_ratio", g.loop_min_inlier_ratio, Unit),
+            ("graph.shape_sigma_affine", g.shape_sigma_affine, NonNegative),
+            ("graph.shape_sigma_projective", g.shape_sigma_projective, NonNegative),
+        ];
+        let counts: [(&str, usize); 10] = [
+            ("keyframes.max_corners", k.max_corners),
+            ("keyframes.frame_stride", k.frame_stride),
+            ("submap.keyframes", s.keyframes),
+            ("submap.point_stride", s.point_stride),
+            ("mapping.refine_block", m.refine_block),
+            ("mapping.refine_pixel_step", m.refine_pixel_step),
+            ("mapping.refine_source_step", m.refine_source_step),
+            ("mapping.refine_iterations", m.refine_iterations),
+            ("mapping.refine_skip_iterations", m.refine_skip_iterations),
+            ("graph.max_iterations", g.max_iterations),
+        ];
+        let invalid = |key: &str, value: String, why: String| ConfigError::Invalid {
+            path: "configuration".into(),
+            key: key.into(),
+            value,
+            why,
+        };
+        if let Some((key, v, range)) = reals.iter().find(|(_, v, r)| !r.holds(*v)) {
+            return Err(invalid(key, v.to_string(), range.why().into()));
+        }
+        if let Some((key, v)) = counts.iter().find(|c| c.1 == 0) {
+            return Err(invalid(key, v.to_string(), "must be at least 1".into()));
+        }
+        let table =
+            |key: &str, e: &dyn std::fmt::Display| invalid(key, "(table)".into(), e.to_string());
+        self.places.validate().map_err(|e| table("places", &e))?;
+        self.regions.validate().map_err(|e| table("regions", &e))?;
+        self.memory.validate().map_err(|e| table("memory", &e))?;
+        Ok(())
     }
 
     /// Reads a TOML file.
@@ -469,6 +561,51 @@ impl Config {
             source,
         })?;
         Self::from_toml_over(&text, &path.display().to_string(), base)
+    }
+}
+
+/// The valid range of a real setting ([`Config::validate`]).
+#[derive(Debug, Clone, Copy)]
+enum Range {
+    /// Any finite value.
+    Finite,
+    /// Finite and `> 0` (sigmas, thresholds, heights).
+    Positive,
+    /// Finite and `>= 0` (weights; 0 = off).
+    NonNegative,
+    /// In `[0, 100]`.
+    Percent,
+    /// In `[0, 1]`.
+    Unit,
+    /// In `[-1, 1]`.
+    Cosine,
+    /// `>= 0`, infinity included (no gate).
+    Distance,
+}
+
+impl Range {
+    fn holds(self, v: f64) -> bool {
+        match self {
+            Range::Finite => v.is_finite(),
+            Range::Positive => v.is_finite() && v > 0.0,
+            Range::NonNegative => v.is_finite() && v >= 0.0,
+            Range::Percent => (0.0..=100.0).contains(&v),
+            Range::Unit => (0.0..=1.0).contains(&v),
+            Range::Cosine => (-1.0..=1.0).contains(&v),
+            Range::Distance => v >= 0.0,
+        }
+    }
+
+    fn why(self) -> &'static str {
+        match self {
+            Range::Finite => "must be finite",
+            Range::Positive => "must be finite and > 0",
+            Range::NonNegative => "must be finite and >= 0",
+            Range::Percent => "must be in [0, 100]",
+            Range::Unit => "must be in [0, 1]",
+            Range::Cosine => "must be in [-1, 1]",
+            Range::Distance => "must be >= 0 (inf: no gate)",
+        }
     }
 }
 
@@ -529,6 +666,68 @@ mod tests {
         // the plain parse overlays the defaults
         let c = Config::from_toml("[submap]\nkeyframes = 8\n", "t").expect("parse");
         assert_eq!(c.keyframes, KeyframeConfig::default());
+    }
+
+    #[test]
+    fn values_out_of_range_are_refused_with_their_key() {
+        Config::default()
+            .validate()
+            .expect("the defaults are valid");
+        Config::demo()
+            .validate()
+            .expect("the demo's configuration is valid");
+        for (toml, key) in [
+            ("[submap]\nkeyframes = 0\n", "submap.keyframes"),
+            ("[submap]\npoint_stride = 0\n", "submap.point_stride"),
+            (
+                "[submap]\nconfidence_percentile = 150.0\n",
+                "submap.confidence_percentile",
+            ),
+            ("[keyframes]\nframe_stride = 0\n", "keyframes.frame_stride"),
+            (
+                "[mapping]\ncamera_height_m = -0.9\n",
+                "mapping.camera_height_m",
+            ),
+            (
+                "[mapping]\nrefine_point_sigma = nan\n",
+                "mapping.refine_point_sigma",
+            ),
+            ("[mapping]\nrefine_block = 0\n", "mapping.refine_block"),
+            ("[graph]\nbetween_sigma = 0.0\n", "graph.between_sigma"),
+            (
+                "[graph]\nloop_max_distance_m = nan\n",
+                "graph.loop_max_distance_m",
+            ),
+            (
+                "[graph]\nloop_min_similarity = 1.5\n",
+                "graph.loop_min_similarity",
+            ),
+            ("[places]\ntile_size = -0.5\n", "places"),
+            ("[regions]\nmax_region_fraction = 0.0\n", "regions"),
+            ("[regions.propagation]\ntol = nan\n", "regions"),
+            ("[memory]\nmin_extent_m = nan\n", "memory"),
+            ("[memory.cloud]\nmin_cluster_fraction = 2.0\n", "memory"),
+        ] {
+            match Config::from_toml(toml, "bad.toml") {
+                Err(ConfigError::Invalid { path, key: k, .. }) => {
+                    assert_eq!((path.as_str(), k.as_str()), ("bad.toml", key), "{toml}");
+                }
+                other => panic!("{toml}: expected Invalid, got {other:?}"),
+            }
+        }
+        // the edges of the ranges are valid: no loop gate, weights and shape priors off
+        let c = Config::from_toml(
+            "[graph]\nloop_max_distance_m = inf\nbetween_shape_sigma = 0.0\n\
+             [mapping]\nrefine_photometric_weight = 0.0\n[submap]\nconfidence_percentile = 0.0\n",
+            "edges.toml",
+        )
+        .expect("edges of the ranges");
+        assert!(c.graph.loop_max_distance_m.is_infinite());
+        // a configuration built in code is checked too
+        let mut c = Config::default();
+        c.submap.keyframes = 0;
+        let e = c.validate().expect_err("no keyframes per submap");
+        assert!(e.to_string().contains("submap.keyframes"), "{e}");
     }
 
     #[test]

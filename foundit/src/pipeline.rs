@@ -1019,8 +1019,12 @@ fn solve_pose_chain(
 
 impl Mapper {
     /// A new, empty map in the folder `dir` (created; it must not hold a map yet), for embeddings
-    /// of `dim`. The empty state is saved at once, so the folder is a map from the start.
+    /// of `dim`. The empty state is saved at once, so the folder is a map from the start. A
+    /// configuration with a setting out of range ([`Config::validate`]) is refused.
     pub fn create(config: Config, anchoring: Anchoring, dir: &Path, dim: usize) -> Result<Self> {
+        config
+            .validate()
+            .map_err(|e| PipelineError::Input(e.to_string()))?;
         if dir.join(MAP_FILE).exists() {
             return Err(PipelineError::Input(format!(
                 "{} already holds a map (open it, or choose another folder)",
@@ -1123,7 +1127,8 @@ impl Mapper {
             path: ppath.display().to_string(),
             source,
         })?;
-        let places = PlacesLayer::from_json(&pjson)?;
+        let places = PlacesLayer::from_json(&pjson)
+            .map_err(|e| PipelineError::Input(format!("{}: {e}", ppath.display())))?;
         let mut store = if read_only {
             memory::KeyframeStore::open_read_only(
                 dir.join("keyframes"),

@@ -112,7 +112,7 @@ impl<T: memory::TextEncoder, S: memory::Segmenter> SceneGraph for MapScene<'_, T
     }
 
     fn find_regions(&mut self, query: &str) -> Result<Vec<RegionInfo>, SceneError> {
-        let q = memory::normalize_query(query);
+        let q = memory::query_text(query).map_err(err)?;
         if let Some(ids) = self.region_queries.get(&q) {
             return Ok(ids
                 .iter()

@@ -80,6 +80,58 @@ pub struct CloudParams {
     pub plane_depth: bool,
 }
 
+impl CloudParams {
+    /// Checks the filters' settings: `erode_min_keep` and `min_cluster_fraction` in `[0, 1]`,
+    /// `sor_std_ratio`, `sor_keep_factor` and `cluster_voxel_factor` finite and `> 0`,
+    /// `depth_edge_tolerance` finite and `>= 0`.
+    ///
+    /// # Errors
+    /// [`MemoryError::Invalid`] naming the first setting out of range.
+    pub fn validate(&self) -> Result<()> {
+        let unit = |v: f64| (0.0..=1.0).contains(&v);
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let checks: [(&str, f64, bool, &str); 6] = [
+            (
+                "erode_min_keep",
+                self.erode_min_keep,
+                unit(self.erode_min_keep),
+                "in [0, 1]",
+            ),
+            (
+                "sor_std_ratio",
+                self.sor_std_ratio,
+                positive(self.sor_std_ratio),
+                "finite and > 0",
+            ),
+            (
+                "sor_keep_factor",
+                self.sor_keep_factor,
+                positive(self.sor_keep_factor),
+                "finite and > 0",
+            ),
+            (
+                "cluster_voxel_factor",
+                self.cluster_voxel_factor,
+                positive(self.cluster_voxel_factor),
+                "finite and > 0",
+            ),
+            (
+                "min_cluster_fraction",
+                self.min_cluster_fraction,
+                unit(self.min_cluster_fraction),
+                "in [0, 1]",
+            ),
+            (
+                "depth_edge_tolerance",
+                self.depth_edge_tolerance,
+                self.depth_edge_tolerance.is_finite() && self.depth_edge_tolerance >= 0.0,
+                "finite and >= 0",
+            ),
+        ];
+        crate::error::check_ranges("cloud params", &checks)
+    }
+}
+
 impl Default for CloudParams {
     fn default() -> Self {
         Self {

@@ -108,6 +108,12 @@ pub enum MemoryError {
     /// The metric has no ground truth to divide by.
     #[error("ground truth holds no boxes")]
     EmptyGroundTruth,
+    /// A query text without a single word (letters or digits), e.g. `""` or `"?!"`.
+    #[error("the query {text:?} names nothing: it holds no letters or digits")]
+    EmptyQuery {
+        /// The text as given.
+        text: String,
+    },
 }
 
 /// Shorthand for results of this crate.
@@ -116,4 +122,16 @@ pub type Result<T, E = MemoryError> = std::result::Result<T, E>;
 pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> MemoryError {
     let path = path.into();
     move |source| MemoryError::Io { path, source }
+}
+
+/// The first of `checks` (`(name, value, ok, the valid range in words)`) that is not `ok`, as
+/// [`MemoryError::Invalid`] of `what`.
+pub(crate) fn check_ranges(what: &'static str, checks: &[(&str, f64, bool, &str)]) -> Result<()> {
+    match checks.iter().find(|c| !c.2) {
+        Some((name, value, _, range)) => Err(MemoryError::Invalid {
+            what,
+            message: format!("{name} must be {range}, got {value}"),
+        }),
+        None => Ok(()),
+    }
 }

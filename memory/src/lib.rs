@@ -25,4 +25,4 @@ pub use query::{
     ObjectInstance, ObjectMemory, Observation, QueryConfig, QueryOutcome, QueryResult, QueryStats,
     frustum_sees, rank_candidates,
 };
-pub use text::normalize_query;
+pub use text::{normalize_query, query_text};

@@ -186,6 +186,117 @@ impl Default for QueryConfig {
     }
 }
 
+impl QueryConfig {
+    /// Checks every setting against its documented range: the walk's two score ratios finite
+    /// and `<= 1` (a ratio above 1 puts the cutoff above the best score), overlap and agreement
+    /// in `[0, 1]`, angles in `[0, 180]` degrees, distances, tolerances, the box floor and the depth
+    /// noise finite and `>= 0`, the border margin in `[0, 0.5)`, the up vector finite and
+    /// non-zero, and the point cloud's filters ([`CloudParams::validate`]). [`ObjectMemory::query`]
+    /// and [`ObjectMemory::resolve`] check it before they walk.
+    ///
+    /// # Errors
+    /// [`MemoryError::Invalid`] naming the first setting out of range.
+    pub fn validate(&self) -> Result<()> {
+        let unit = |v: f64| (0.0..=1.0).contains(&v);
+        let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+        let angle = |v: f64| (0.0..=180.0).contains(&v);
+        let checks: [(&str, f64, bool, &str); 15] = [
+            (
+                "mask_score_threshold",
+                f64::from(self.mask_score_threshold),
+                self.mask_score_threshold.is_finite(),
+                "finite",
+            ),
+            (
+                "min_score_ratio",
+                f64::from(self.min_score_ratio),
+                self.min_score_ratio.is_finite() && self.min_score_ratio <= 1.0,
+                "finite and <= 1 (below 0 walks past the best's sign)",
+            ),
+            (
+                "found_score_ratio",
+                f64::from(self.found_score_ratio),
+                self.found_score_ratio.is_finite() && self.found_score_ratio <= 1.0,
+                "finite and <= 1 (below 0 walks past the best's sign)",
+            ),
+            (
+                "min_extent_m",
+                self.min_extent_m,
+                non_negative(self.min_extent_m),
+                "finite and >= 0",
+            ),
+            (
+                "depth_noise",
+                self.depth_noise,
+                non_negative(self.depth_noise),
+                "finite and >= 0",
+            ),
+            (
+                "fuse_overlap",
+                self.fuse_overlap,
+                unit(self.fuse_overlap),
+                "in [0, 1]",
+            ),
+            (
+                "fuse_mask_agreement",
+                self.fuse_mask_agreement,
+                unit(self.fuse_mask_agreement),
+                "in [0, 1]",
+            ),
+            (
+                "occlusion_tolerance",
+                self.occlusion_tolerance,
+                non_negative(self.occlusion_tolerance),
+                "finite and >= 0",
+            ),
+            (
+                "empty_view_radius_m",
+                self.empty_view_radius_m,
+                non_negative(self.empty_view_radius_m),
+                "finite and >= 0",
+            ),
+            (
+                "empty_view_angle_deg",
+                self.empty_view_angle_deg,
+                angle(self.empty_view_angle_deg),
+                "in [0, 180]",
+            ),
+            (
+                "revisit_angle_deg",
+                self.revisit_angle_deg,
+                angle(self.revisit_angle_deg),
+                "in [0, 180]",
+            ),
+            (
+                "truncated_margin",
+                self.truncated_margin,
+                (0.0..0.5).contains(&self.truncated_margin),
+                "in [0, 0.5)",
+            ),
+            (
+                "novel_surface_fraction",
+                self.novel_surface_fraction,
+                non_negative(self.novel_surface_fraction),
+                "finite and >= 0",
+            ),
+            (
+                "novel_surface_radius_m",
+                self.novel_surface_radius_m,
+                non_negative(self.novel_surface_radius_m),
+                "finite and >= 0",
+            ),
+            (
+                "up (norm)",
+                self.up.norm(),
+                self.up.iter().all(|c| c.is_finite()) && self.up.norm() > 0.0,
+                "finite and > 0",
+            ),
+        ];
+        crate::error::check_ranges("query config", &checks)?;
+        self.cloud.validate()
+    }
+}
+
 /// Points of one instance seen in one keyframe, kept in the camera frame so the instance can be
 /// re-transformed when the keyframe's node moves.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -748,17 +859,19 @@ impl ObjectMemory {
     /// query; masks above the score threshold are back-projected, filtered and boxed, and fused
     /// with an existing instance when their boxes overlap. The walk stops after
     /// `max_consecutive_empty` segmented candidates without a detection or at the call cap. No
-    /// detection at all is [`QueryResult::NotPresent`].
+    /// detection at all is [`QueryResult::NotPresent`]. A text that names nothing (no letters or
+    /// digits) is [`MemoryError::EmptyQuery`] (see [`crate::query_text`]), and is not cached.
     pub fn query(
         &mut self,
         text: &str,
         encoder: &impl TextEncoder,
         segmenter: &impl Segmenter,
     ) -> Result<QueryOutcome> {
+        let q = crate::text::query_text(text)?;
+        self.config.validate()?;
         if let Some(hit) = self.cached(text) {
             return Ok(hit);
         }
-        let q = normalize_query(text);
         let mut t = encoder
             .encode_text(&q)
             .map_err(|source| MemoryError::Model {
@@ -815,6 +928,7 @@ impl ObjectMemory {
         segmenter: &impl Segmenter,
     ) -> Result<(QueryResult, QueryStats)> {
         let cfg = &self.config;
+        cfg.validate()?;
         let mut stats = QueryStats {
             candidates: cands.iter().filter(|c| c.1 >= cutoff).count(),
             ..QueryStats::default()

@@ -76,3 +76,20 @@ pub fn normalize_query(text: &str) -> String {
         w.join(" ")
     }
 }
+
+/// [`normalize_query`], refusing a text that names nothing: every query entry point (objects,
+/// regions, the agent's tools) goes through here, so an empty or punctuation-only text is an error
+/// rather than a query for the empty string (whose embedding would rank keyframes and places all
+/// the same).
+///
+/// # Errors
+/// [`crate::MemoryError::EmptyQuery`] when the normalized text is empty.
+pub fn query_text(text: &str) -> crate::Result<String> {
+    let q = normalize_query(text);
+    if q.is_empty() {
+        return Err(crate::MemoryError::EmptyQuery {
+            text: text.to_owned(),
+        });
+    }
+    Ok(q)
+}

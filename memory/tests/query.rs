@@ -280,6 +280,81 @@ fn unposed_keyframes_are_skipped_and_errors_are_typed() {
         mem.query("chair", &MockText { dim: 8 }, &seg),
         Err(memory::MemoryError::SizeMismatch { .. })
     ));
+    // a text that names nothing is refused before any model runs, and is not cached
+    let calls = seg.calls.get();
+    for text in ["", "   ", "?!", "..."] {
+        match mem.query(text, &MockText { dim: DIM }, &seg) {
+            Err(memory::MemoryError::EmptyQuery { text: t }) => assert_eq!(t, text),
+            other => panic!("{text:?}: expected EmptyQuery, got {other:?}"),
+        }
+    }
+    assert_eq!(
+        seg.calls.get(),
+        calls,
+        "no segmenter call for an empty query"
+    );
+    assert!(mem.cached_queries().all(|q| !q.is_empty()));
+    assert!(mem.cached("").is_none());
+    // a query is still answered afterwards, from the cache
+    assert!(
+        mem.query("stove", &MockText { dim: DIM }, &seg)
+            .unwrap()
+            .from_cache
+    );
+    // a setting out of range is refused before the walk, naming the setting
+    QueryConfig::default().validate().unwrap();
+    let good = *mem.config();
+    for (bad, name) in [
+        (
+            QueryConfig {
+                min_extent_m: f64::NAN,
+                ..good
+            },
+            "min_extent_m",
+        ),
+        (
+            QueryConfig {
+                min_score_ratio: 1.5,
+                ..good
+            },
+            "min_score_ratio",
+        ),
+        (
+            QueryConfig {
+                revisit_angle_deg: -1.0,
+                ..good
+            },
+            "revisit_angle_deg",
+        ),
+        (
+            QueryConfig {
+                up: Vector3::zeros(),
+                ..good
+            },
+            "up",
+        ),
+        (
+            QueryConfig {
+                cloud: memory::cloud::CloudParams {
+                    sor_std_ratio: 0.0,
+                    ..good.cloud
+                },
+                ..good
+            },
+            "sor_std_ratio",
+        ),
+    ] {
+        mem.set_config(bad);
+        match mem.query("stove", &MockText { dim: DIM }, &seg) {
+            Err(memory::MemoryError::Invalid { message, .. }) => {
+                assert!(message.starts_with(name), "{name}: {message}")
+            }
+            other => panic!("{name}: expected Invalid, got {other:?}"),
+        }
+        assert_eq!(mem.cached_queries().count(), 0, "nothing is cached");
+    }
+    mem.set_config(good);
+    assert!(mem.query("stove", &MockText { dim: DIM }, &seg).is_ok());
 }
 
 #[test]

@@ -149,6 +149,16 @@ pub fn gmm_split_with(data: &[f64], params: &GmmParams) -> Result<Split, Regions
     gmm_em(data, init, params)
 }
 
+impl GmmParams {
+    /// Checks the settings: `tol` finite and `>= 0`, `reg_covar` finite and `> 0`.
+    ///
+    /// # Errors
+    /// [`RegionsError::InvalidParameter`].
+    pub fn validate(&self) -> Result<(), RegionsError> {
+        check_params(self)
+    }
+}
+
 fn check_params(p: &GmmParams) -> Result<(), RegionsError> {
     if !(p.tol.is_finite() && p.tol >= 0.0) {
         return Err(RegionsError::InvalidParameter {

@@ -53,6 +53,30 @@ pub struct PropagationParams {
     pub lambda: Option<f64>,
 }
 
+impl PropagationParams {
+    /// Checks the settings: `tol` finite and `>= 0`, a given `lambda` finite and `>= 0`.
+    ///
+    /// # Errors
+    /// [`RegionsError::InvalidParameter`].
+    pub fn validate(&self) -> Result<(), RegionsError> {
+        if !(self.tol.is_finite() && self.tol >= 0.0) {
+            return Err(RegionsError::InvalidParameter {
+                name: "tol",
+                value: self.tol,
+                why: "must be finite and >= 0",
+            });
+        }
+        match self.lambda {
+            Some(l) if !(l.is_finite() && l >= 0.0) => Err(RegionsError::InvalidParameter {
+                name: "lambda",
+                value: l,
+                why: "must be finite and >= 0",
+            }),
+            _ => Ok(()),
+        }
+    }
+}
+
 impl Default for PropagationParams {
     fn default() -> Self {
         Self {
@@ -268,22 +292,9 @@ fn propagate_many_inner(
         check_finite("scores", v)?;
     }
     check_kappas(kappas)?;
-    if !(params.tol.is_finite() && params.tol >= 0.0) {
-        return Err(RegionsError::InvalidParameter {
-            name: "tol",
-            value: params.tol,
-            why: "must be finite and >= 0",
-        });
-    }
+    params.validate()?;
     let lambda = match params.lambda {
-        Some(l) if l.is_finite() && l >= 0.0 => l,
-        Some(l) => {
-            return Err(RegionsError::InvalidParameter {
-                name: "lambda",
-                value: l,
-                why: "must be finite and >= 0",
-            });
-        }
+        Some(l) => l,
         None => median(
             (0..n)
                 .filter(|&i| adj.present[i])

@@ -114,6 +114,26 @@ pub struct Params {
     pub max_region_fraction: f64,
 }
 
+impl Params {
+    /// Checks every setting: the propagation's ([`PropagationParams::validate`]), the split's
+    /// ([`GmmParams::validate`]) and `max_region_fraction` in `(0, 1]`. Every query checks them.
+    ///
+    /// # Errors
+    /// [`RegionsError::InvalidParameter`] naming the first setting out of range.
+    pub fn validate(&self) -> Result<(), RegionsError> {
+        self.propagation.validate()?;
+        self.gmm.validate()?;
+        if !(self.max_region_fraction > 0.0 && self.max_region_fraction <= 1.0) {
+            return Err(RegionsError::InvalidParameter {
+                name: "max_region_fraction",
+                value: self.max_region_fraction,
+                why: "must be in (0, 1]",
+            });
+        }
+        Ok(())
+    }
+}
+
 impl Default for Params {
     fn default() -> Self {
         Self {
@@ -394,13 +414,7 @@ impl<'a, N: Copy> RegionIndex<'a, N> {
         let Some(&first) = present.first() else {
             return Err(RegionsError::Empty { what: "graph" });
         };
-        if !(params.max_region_fraction > 0.0 && params.max_region_fraction <= 1.0) {
-            return Err(RegionsError::InvalidParameter {
-                name: "max_region_fraction",
-                value: params.max_region_fraction,
-                why: "must be in (0, 1]",
-            });
-        }
+        params.validate()?;
         let dim = place_stats[first].mean.len();
         let mut kappas = vec![0.0; n];
         for &i in &present {

@@ -224,6 +224,52 @@ fn prepared_index_equals_one_shot_queries() {
         ..Params::default()
     };
     assert!(RegionIndex::new(&h, &hs, &bad).is_err());
+    // every setting is checked when the index is built, naming it
+    Params::default().validate().unwrap();
+    let d = Params::default();
+    for (bad, name) in [
+        (bad, "max_region_fraction"),
+        (
+            Params {
+                propagation: regions::PropagationParams {
+                    tol: f64::NAN,
+                    ..d.propagation
+                },
+                ..d
+            },
+            "tol",
+        ),
+        (
+            Params {
+                propagation: regions::PropagationParams {
+                    lambda: Some(-1.0),
+                    ..d.propagation
+                },
+                ..d
+            },
+            "lambda",
+        ),
+        (
+            Params {
+                gmm: regions::GmmParams {
+                    reg_covar: 0.0,
+                    ..d.gmm
+                },
+                ..d
+            },
+            "reg_covar",
+        ),
+    ] {
+        for e in [
+            bad.validate().unwrap_err(),
+            RegionIndex::new(&h, &hs, &bad).unwrap_err(),
+        ] {
+            assert!(
+                matches!(e, regions::RegionsError::InvalidParameter { name: n, .. } if n == name),
+                "{name}: {e}"
+            );
+        }
+    }
 }
 
 proptest! {

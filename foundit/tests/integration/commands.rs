@@ -194,9 +194,68 @@ fn map_resumes_after_interruptions_and_commands_answer_from_the_folder() {
     );
     if p["status"] == "found" {
         assert!(p["length_m"].as_f64().unwrap() >= 0.0);
+        // the ends' distances from the asked points
+        let pts = p["points"].as_array().unwrap();
+        let xyz = |v: &Value| -> Vec<f64> {
+            v.as_array()
+                .unwrap()
+                .iter()
+                .map(|c| c.as_f64().unwrap())
+                .collect()
+        };
+        let (first, last) = (xyz(&pts[0]), xyz(&pts[pts.len() - 1]));
+        let d = |a: &[f64], b: [f64; 3]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let snap = &p["snap_m"];
+        assert!(
+            (snap["from"].as_f64().unwrap() - d(&first, [0.0; 3])).abs() < 1e-9,
+            "{p}"
+        );
+        assert!(
+            (snap["to"].as_f64().unwrap() - d(&last, [0.5, 0.5, 0.0])).abs() < 1e-9,
+            "{p}"
+        );
     }
     let bad = run_err(&["path", m, "--from", "0,0", "--to", "sofa"]);
     assert!(bad.contains("X,Y,Z"), "{bad}");
+    // a text that names nothing is an error of every query command, and is not cached
+    for args in [
+        vec!["query", m, "?!"],
+        vec!["region", m, ""],
+        vec!["path", m, "--from", "0,0,0", "--to", " . "],
+    ] {
+        let bad = run_err(&args);
+        assert!(bad.contains("names nothing"), "{args:?}: {bad}");
+    }
+    let cache: Value =
+        serde_json::from_str(&std::fs::read_to_string(full.join("cache.json")).unwrap()).unwrap();
+    let cached: Vec<&str> = cache["entries"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["query"].as_str().unwrap())
+        .collect();
+    assert!(
+        cached.contains(&"sofa") && !cached.contains(&""),
+        "{cached:?}"
+    );
+    // a truncated map file or places file: an error that names the file; the map opens again
+    // once the file is whole
+    let places_file = map_file(&full)["places_file"].as_str().unwrap().to_owned();
+    for name in ["map.json", places_file.as_str()] {
+        let path = full.join(name);
+        let whole = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &whole[..whole.len() / 2]).unwrap();
+        let bad = run_err(&["region", m, "living room"]);
+        assert!(bad.contains(name) && bad.contains("EOF"), "{name}: {bad}");
+        std::fs::write(&path, &whole).unwrap();
+    }
+    assert_eq!(run_json(&["region", m, "living room"]), r);
 
     // exports of the saved map, with a region query and a planned path
     for (format, file) in [
