@@ -390,6 +390,17 @@ fn open_or_create(
 }
 
 /// The frames of `foundit map --realtime`.
+/// Checks a real-time input's settings before anything is read or a map folder is made.
+fn check_live(live: &LiveInput) -> Result<()> {
+    if !(live.depth_scale.is_finite() && live.depth_scale > 0.0) {
+        return Err(PipelineError::Input(format!(
+            "--depth-scale (depth units per metre) must be finite and > 0, got {}",
+            live.depth_scale
+        )));
+    }
+    Ok(live.intrinsics.validate()?)
+}
+
 fn live_source(live: &LiveInput) -> Result<Box<dyn FrameSource>> {
     let (reader, base): (Box<dyn std::io::BufRead + Send>, PathBuf) = match &live.list {
         None => (
@@ -500,6 +511,9 @@ pub fn map(
         frames: opts.frames,
         models: spec.clone(),
     };
+    if let Some(live) = &opts.live {
+        check_live(live)?;
+    }
     let resumed = opts.out.join("map.json").exists();
     if resumed && opts.live.is_some() {
         return Err(PipelineError::Input(format!(

@@ -382,6 +382,15 @@ pub fn open_replica(dir: &Path) -> Result<Dataset> {
                 cy: f.camera.cy,
                 pixel_centre: memory::PixelCentre::Integer,
             };
+            if !(f.camera.scale.is_finite() && f.camera.scale > 0.0) {
+                return Err(DatasetError::Format {
+                    path: p.clone(),
+                    reason: format!(
+                        "camera.scale (depth units per metre) must be finite and > 0, got {}",
+                        f.camera.scale
+                    ),
+                });
+            }
             depth_scale = f.camera.scale;
             break;
         }

@@ -541,6 +541,26 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
     )
     .unwrap();
     let live_map = tmp.path().join("live-map");
+    // a depth scale that is not a positive number is refused before anything is read or made
+    let bad_out = tmp.path().join("bad-live-map");
+    for scale in ["0", "-5000", "nan"] {
+        let arg = format!("--depth-scale={scale}");
+        let err = run_err(&[
+            "map",
+            "--realtime",
+            "--input",
+            list.to_str().unwrap(),
+            "--intrinsics",
+            tum.join("intrinsics.json").to_str().unwrap(),
+            "--models",
+            models_toml.to_str().unwrap(),
+            "--out",
+            bad_out.to_str().unwrap(),
+            &arg,
+        ]);
+        assert!(err.contains("--depth-scale"), "{scale}: {err}");
+        assert!(!bad_out.exists(), "no map folder is made");
+    }
     // The list ends with `END`; the idle limit only ends a run whose test died before appending
     // it, so it outlasts the query and the refused second writer below however loaded the machine
     // is (here the first submap appears after 1.7 s; the query and the second writer take 0.2 s).

@@ -131,6 +131,21 @@ fn replica_layout() {
     assert!((d[0] - 6553.0 / 6553.5).abs() < 1e-6 && d[1].is_nan());
     let err = read_rgb(&ds.frames[0].rgb_path).unwrap_err();
     assert!(err.to_string().contains("frame000000.jpg"), "{err}");
+    // A depth scale that is not a positive number is an error naming the file.
+    for bad in ["0.0", "-5000.0"] {
+        std::fs::write(
+            dir.path().join("cam_params.json"),
+            format!(
+                r#"{{"camera": {{"w": 2, "h": 2, "fx": 1.0, "fy": 1.0, "cx": 0.5, "cy": 0.5, "scale": {bad}}}}}"#
+            ),
+        )
+        .unwrap();
+        let err = open_replica(dir.path()).unwrap_err().to_string();
+        assert!(
+            err.contains("cam_params.json") && err.contains("camera.scale"),
+            "{err}"
+        );
+    }
     // A short matrix row is an error with its line.
     std::fs::write(dir.path().join("traj.txt"), format!("{m}1 0 0\n")).unwrap();
     let err = open_replica(dir.path()).unwrap_err();
