@@ -541,23 +541,32 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
     )
     .unwrap();
     let live_map = tmp.path().join("live-map");
-    // a depth scale that is not a positive number is refused before anything is read or made
-    let bad_out = tmp.path().join("bad-live-map");
-    for scale in ["0", "-5000", "nan"] {
-        let arg = format!("--depth-scale={scale}");
-        let err = run_err(&[
+    let intrinsics = tum.join("intrinsics.json");
+    let live_args = |out: &Path| -> Vec<String> {
+        let paths =
+            [list.as_path(), &intrinsics, &models_toml, out].map(|p| p.display().to_string());
+        let [l, i, m, o] = paths;
+        [
             "map",
             "--realtime",
             "--input",
-            list.to_str().unwrap(),
+            &l,
             "--intrinsics",
-            tum.join("intrinsics.json").to_str().unwrap(),
+            &i,
             "--models",
-            models_toml.to_str().unwrap(),
+            &m,
             "--out",
-            bad_out.to_str().unwrap(),
-            &arg,
-        ]);
+            &o,
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    // a depth scale that is not a positive number is refused before anything is read or made
+    let bad_out = tmp.path().join("bad-live-map");
+    for scale in ["0", "-5000", "nan"] {
+        let mut args = live_args(&bad_out);
+        args.push(format!("--depth-scale={scale}"));
+        let err = run_err(&args.iter().map(String::as_str).collect::<Vec<_>>());
         assert!(err.contains("--depth-scale"), "{scale}: {err}");
         assert!(!bad_out.exists(), "no map folder is made");
     }
@@ -566,20 +575,8 @@ fn tum_sequence_from_the_simulator_maps_like_the_simulator() {
     // is (here the first submap appears after 1.7 s; the query and the second writer take 0.2 s).
     let mut child = KillOnDrop(Some(
         Command::new(bin())
-            .args([
-                "map",
-                "--realtime",
-                "--input",
-                list.to_str().unwrap(),
-                "--intrinsics",
-                tum.join("intrinsics.json").to_str().unwrap(),
-                "--models",
-                models_toml.to_str().unwrap(),
-                "--out",
-                live_map.to_str().unwrap(),
-                "--idle-s",
-                "900",
-            ])
+            .args(live_args(&live_map))
+            .args(["--idle-s", "900"])
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::null())
             .spawn()
