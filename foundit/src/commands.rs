@@ -918,6 +918,13 @@ fn read_rooms(path: &Path) -> Result<Vec<Vec<[f64; 3]>>> {
 /// `foundit eval rooms --gt GT --pred PRED` (HOV-SG precision and recall).
 pub fn eval_rooms(gt: &Path, pred: &Path) -> Result<Value> {
     let g = read_rooms(gt)?;
+    if g.iter().all(Vec::is_empty) {
+        // (no prediction can score against it: both figures would be 0 whatever was predicted)
+        return Err(PipelineError::Input(format!(
+            "{}: the ground truth holds no room points",
+            gt.display()
+        )));
+    }
     let p = read_rooms(pred)?;
     let s = regions::region_precision_recall(&p, &g)?;
     Ok(json!({"precision": s.precision, "recall": s.recall}))

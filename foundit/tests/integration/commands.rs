@@ -421,6 +421,20 @@ fn eval_commands_score_known_answers() {
         rp.to_str().unwrap(),
     ]);
     assert!(e.contains("rooms_pred.json"), "{e}");
+    // ground truth without a room point is an error too, not a score of 0 (an empty
+    // prediction still scores 0 against real ground truth)
+    let empty = tmp.path().join("rooms_empty.json");
+    for text in ["[]", "[{\"id\": 0, \"label\": \"hall\", \"points\": []}]"] {
+        std::fs::write(&empty, text).unwrap();
+        let (g, p) = (empty.to_str().unwrap(), rg.to_str().unwrap());
+        let e = run_err(&["eval", "rooms", "--gt", g, "--pred", p]);
+        assert!(e.contains("no room points"), "{text}: {e}");
+        let v = run_json(&["eval", "rooms", "--gt", p, "--pred", g]);
+        assert_eq!(
+            (v["precision"].as_f64(), v["recall"].as_f64()),
+            (Some(0.0), Some(0.0))
+        );
+    }
 }
 
 /// A child process that is killed when a failing test unwinds past it.
