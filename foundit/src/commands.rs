@@ -389,7 +389,6 @@ fn open_or_create(
     Ok(m)
 }
 
-/// The frames of `foundit map --realtime`.
 /// Checks a real-time input's settings before anything is read or a map folder is made.
 fn check_live(live: &LiveInput) -> Result<()> {
     if !(live.depth_scale.is_finite() && live.depth_scale > 0.0) {
@@ -401,6 +400,7 @@ fn check_live(live: &LiveInput) -> Result<()> {
     Ok(live.intrinsics.validate()?)
 }
 
+/// The frames of `foundit map --realtime`.
 fn live_source(live: &LiveInput) -> Result<Box<dyn FrameSource>> {
     let (reader, base): (Box<dyn std::io::BufRead + Send>, PathBuf) = match &live.list {
         None => (

@@ -211,13 +211,13 @@ impl QueryConfig {
                 "min_score_ratio",
                 f64::from(self.min_score_ratio),
                 self.min_score_ratio.is_finite() && self.min_score_ratio <= 1.0,
-                "finite and <= 1 (below 0 walks past the best's sign)",
+                "finite and <= 1",
             ),
             (
                 "found_score_ratio",
                 f64::from(self.found_score_ratio),
                 self.found_score_ratio.is_finite() && self.found_score_ratio <= 1.0,
-                "finite and <= 1 (below 0 walks past the best's sign)",
+                "finite and <= 1",
             ),
             (
                 "min_extent_m",
