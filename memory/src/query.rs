@@ -889,7 +889,7 @@ impl ObjectMemory {
         let (ratio, found) = (self.config.min_score_ratio, self.config.found_score_ratio);
         let (cands, best) = self.store.candidates(&t, walk_reach(ratio, found))?;
         let cutoff = crate::score::score_cutoff(best, ratio);
-        let (result, stats) = self.resolve_beyond(&q, &cands, cutoff, segmenter)?;
+        let (result, stats) = self.walk(&q, &cands, cutoff, segmenter)?;
         self.cache.insert(
             q.clone(),
             CacheEntry {
@@ -927,8 +927,20 @@ impl ObjectMemory {
         cutoff: f32,
         segmenter: &impl Segmenter,
     ) -> Result<(QueryResult, QueryStats)> {
+        self.config.validate()?;
+        self.walk(prompt, cands, cutoff, segmenter)
+    }
+
+    /// [`Self::resolve_beyond`] with the settings already checked ([`Self::query`] checks them
+    /// before it ranks the candidates).
+    fn walk(
+        &self,
+        prompt: &str,
+        cands: &[(KeyframeId, f32)],
+        cutoff: f32,
+        segmenter: &impl Segmenter,
+    ) -> Result<(QueryResult, QueryStats)> {
         let cfg = &self.config;
-        cfg.validate()?;
         let mut stats = QueryStats {
             candidates: cands.iter().filter(|c| c.1 >= cutoff).count(),
             ..QueryStats::default()

@@ -141,7 +141,7 @@ pub fn gmm_split(data: &[f64]) -> Result<Split, RegionsError> {
 
 /// [`gmm_split`] with explicit EM settings.
 pub fn gmm_split_with(data: &[f64], params: &GmmParams) -> Result<Split, RegionsError> {
-    check_params(params)?;
+    params.validate()?;
     if let Some(c) = constant_value(data)? {
         return Ok(constant_split(c, params));
     }
@@ -155,26 +155,22 @@ impl GmmParams {
     /// # Errors
     /// [`RegionsError::InvalidParameter`].
     pub fn validate(&self) -> Result<(), RegionsError> {
-        check_params(self)
+        if !(self.tol.is_finite() && self.tol >= 0.0) {
+            return Err(RegionsError::InvalidParameter {
+                name: "tol",
+                value: self.tol,
+                why: "must be finite and >= 0",
+            });
+        }
+        if !(self.reg_covar.is_finite() && self.reg_covar > 0.0) {
+            return Err(RegionsError::InvalidParameter {
+                name: "reg_covar",
+                value: self.reg_covar,
+                why: "must be finite and > 0",
+            });
+        }
+        Ok(())
     }
-}
-
-fn check_params(p: &GmmParams) -> Result<(), RegionsError> {
-    if !(p.tol.is_finite() && p.tol >= 0.0) {
-        return Err(RegionsError::InvalidParameter {
-            name: "tol",
-            value: p.tol,
-            why: "must be finite and >= 0",
-        });
-    }
-    if !(p.reg_covar.is_finite() && p.reg_covar > 0.0) {
-        return Err(RegionsError::InvalidParameter {
-            name: "reg_covar",
-            value: p.reg_covar,
-            why: "must be finite and > 0",
-        });
-    }
-    Ok(())
 }
 
 /// `Some(v)` when the data are all (numerically) equal to `v`; errors on empty / non-finite input.
@@ -218,7 +214,7 @@ fn constant_split(c: f64, params: &GmmParams) -> Split {
 ///
 /// Errors on empty or non-finite data. On constant data both components coincide.
 pub fn gmm_init(data: &[f64], params: &GmmParams) -> Result<Mixture, RegionsError> {
-    check_params(params)?;
+    params.validate()?;
     if let Some(c) = constant_value(data)? {
         return Ok(constant_split(c, params).mixture);
     }
@@ -275,7 +271,7 @@ pub fn gmm_init(data: &[f64], params: &GmmParams) -> Result<Mixture, RegionsErro
 
 /// EM from a given initial mixture (scikit-learn's loop; see the module docs), then the threshold.
 pub fn gmm_em(data: &[f64], init: Mixture, params: &GmmParams) -> Result<Split, RegionsError> {
-    check_params(params)?;
+    params.validate()?;
     if let Some(c) = constant_value(data)? {
         return Ok(constant_split(c, params));
     }
