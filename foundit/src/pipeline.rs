@@ -1484,8 +1484,8 @@ impl Mapper {
             self.config.submap.object_confidence_percentile,
         )
         .unwrap_or((f32::NEG_INFINITY, f32::NEG_INFINITY));
-        // A confidence without spread (posed RGB-D: 1 where depth is valid) keeps every pixel
-        // rather than none.
+        // A confidence without spread (a constant one, as a source without confidence gives)
+        // keeps every pixel rather than none.
         let thr = if thr >= max_conf {
             f32::NEG_INFINITY
         } else {
