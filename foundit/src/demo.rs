@@ -43,6 +43,11 @@ pub struct DemoOptions {
     /// same seed, frames and labels, and `config`'s mapping-time sections must equal the map's;
     /// otherwise a typed input error. The timing figures are the map's own.
     pub reuse_map: bool,
+    /// Posed input, the paper's setup for its object (Clio) and task-grounding (SG3D) tables:
+    /// each frame's rendered depth and true pose take the GFM oracle's place ([`Anchoring::Posed`]),
+    /// so the metrics measure the object, place and region layers without the map's drift. The
+    /// default (`false`) is the full monocular pipeline with the GFM oracle.
+    pub posed: bool,
 }
 
 /// Reopens the finished demo map in `map_dir` for [`DemoOptions::reuse_map`]: checks that it was
@@ -232,6 +237,9 @@ pub struct AgentReport {
 pub struct Metrics {
     /// Seed.
     pub seed: u64,
+    /// Where the map's geometry came from: `"gfm_oracle"` (the full monocular pipeline) or
+    /// `"posed"` (the frames' true depth and poses, [`DemoOptions::posed`]).
+    pub geometry: &'static str,
     /// Objects.
     pub objects: ObjectReport,
     /// Rooms.
@@ -371,7 +379,7 @@ pub fn run_demo(opts: &DemoOptions, labels: &Labels, mut log: impl FnMut(&str)) 
         models: crate::commands::ModelSpec::Sim(crate::commands::SimModelSpec {
             seed: opts.seed,
             labels: labels.choice(),
-            posed: false,
+            posed: opts.posed,
         }),
     };
     let source = serde_json::to_value(&source).map_err(|e| PipelineError::Input(e.to_string()))?;
@@ -390,19 +398,19 @@ pub fn run_demo(opts: &DemoOptions, labels: &Labels, mut log: impl FnMut(&str)) 
         if map_dir.exists() {
             std::fs::remove_dir_all(&map_dir).map_err(io(&map_dir))?;
         }
-        let mut mapper = Mapper::create(
-            config.clone(),
-            Anchoring::Projective,
-            &map_dir,
-            labels.dim(),
-        )?;
+        let anchoring = if opts.posed {
+            Anchoring::Posed
+        } else {
+            Anchoring::Projective
+        };
+        let mut mapper = Mapper::create(config.clone(), anchoring, &map_dir, labels.dim())?;
         mapper.set_source(source);
         let pose_book = PoseBook::default();
         let run = SimRun {
             world: &world,
             intrinsics,
             poses: &poses,
-            gfm: Some(&gfm),
+            gfm: (!opts.posed).then_some(&gfm),
             encoder: &encoder,
             pose_book: pose_book.clone(),
         };
@@ -788,6 +796,7 @@ pub fn run_demo(opts: &DemoOptions, labels: &Labels, mut log: impl FnMut(&str)) 
 
     let metrics = Metrics {
         seed: opts.seed,
+        geometry: if opts.posed { "posed" } else { "gfm_oracle" },
         objects,
         rooms,
         paths,
@@ -881,7 +890,9 @@ pub fn ground_tasks<T: memory::TextEncoder, S: memory::Segmenter>(
 }
 
 /// The similarity that maps the map's keyframe camera centres onto their ground-truth centres
-/// (Umeyama with scale), and the RMSE after it (ATE).
+/// (Umeyama with scale), and the RMSE after it (ATE). A posed map ([`Anchoring::Posed`]) is in
+/// the ground truth's frame already: its alignment is the identity, not estimated (a trajectory
+/// that only turns on the spot has no similarity to estimate).
 pub fn trajectory_alignment(mapper: &Mapper) -> Result<(Similarity, TrajectoryReport)> {
     let (mut est, mut gt) = (Vec::new(), Vec::new());
     for k in mapper.keyframes() {
@@ -890,8 +901,38 @@ pub fn trajectory_alignment(mapper: &Mapper) -> Result<(Similarity, TrajectoryRe
             gt.push(Point3::new(p[0], p[1], p[2]));
         }
     }
-    let align = umeyama(&est, &gt, true)
-        .ok_or_else(|| PipelineError::Input("too few keyframes to align the map".into()))?;
+    let align = if mapper.anchoring() == Anchoring::Posed {
+        Similarity::identity()
+    } else if let Some(a) = umeyama(&est, &gt, true) {
+        a
+    } else {
+        // The centres alone do not fix a similarity (a turn on the spot, a straight walk): each
+        // keyframe also gives its point one unit along the optical axis (in the map's units,
+        // metres by its metric anchor), where the cameras' orientations differ.
+        let (mut est2, mut gt2) = (est.clone(), gt.clone());
+        for k in mapper.keyframes() {
+            let (Some(p), Some(ahead)) = (
+                k.gt_pose,
+                crate::geometry::transform(
+                    &mapper.world_from_camera(k),
+                    &Point3::new(0.0, 0.0, 1.0),
+                ),
+            ) else {
+                continue;
+            };
+            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                p[6], p[3], p[4], p[5],
+            ));
+            est2.push(ahead);
+            gt2.push(Point3::new(p[0], p[1], p[2]) + q * nalgebra::Vector3::z());
+        }
+        umeyama(&est2, &gt2, true).ok_or_else(|| {
+            PipelineError::Input(format!(
+                "cannot align the map to the ground truth: {} keyframes with a true pose do not fix a similarity",
+                est.len()
+            ))
+        })?
+    };
     let moved: Vec<Point3<f64>> = est.iter().map(|p| align.apply(p)).collect();
     let report = TrajectoryReport {
         ate_rmse_m: rmse(&moved, &gt),

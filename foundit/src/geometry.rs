@@ -53,7 +53,9 @@ impl Similarity {
 
 /// Least-squares similarity (Umeyama 1991) mapping `src[i]` onto `dst[i]`: minimizes
 /// `sum |dst_i - (s R src_i + t)|^2`. `with_scale = false` fixes `s = 1` (rigid). `None` for fewer
-/// than 3 pairs or degenerate (collinear) input.
+/// than 3 pairs or input that does not fix the similarity: either set without spread (variance
+/// below 1e-18 m^2), or collinear points (the cross-covariance's second singular value at most
+/// 1e-9 of its first), about whose line the rotation is free.
 pub fn umeyama(src: &[Point3<f64>], dst: &[Point3<f64>], with_scale: bool) -> Option<Similarity> {
     let n = src.len();
     if n < 3 || n != dst.len() {
@@ -63,20 +65,32 @@ pub fn umeyama(src: &[Point3<f64>], dst: &[Point3<f64>], with_scale: bool) -> Op
     let mu_s = src.iter().map(|p| p.coords).sum::<Vector3<f64>>() / nf;
     let mu_d = dst.iter().map(|p| p.coords).sum::<Vector3<f64>>() / nf;
     let mut cov = Matrix3::zeros();
-    let mut var_s = 0.0;
+    let (mut var_s, mut var_d) = (0.0, 0.0);
     for (s, d) in src.iter().zip(dst) {
         let a = s.coords - mu_s;
         let b = d.coords - mu_d;
         cov += b * a.transpose();
         var_s += a.norm_squared();
+        var_d += b.norm_squared();
     }
     cov /= nf;
     var_s /= nf;
-    if var_s < 1e-18 {
+    var_d /= nf;
+    // (non-finite input fails here too)
+    if !(var_s >= 1e-18 && var_d >= 1e-18 && var_s.is_finite() && var_d.is_finite()) {
         return None;
     }
     let svd = cov.svd(true, true);
     let (u, vt) = (svd.u?, svd.v_t?);
+    let mut sv_sorted = [
+        svd.singular_values[0],
+        svd.singular_values[1],
+        svd.singular_values[2],
+    ];
+    sv_sorted.sort_by(|a, b| b.total_cmp(a));
+    if sv_sorted[1] <= 1e-9 * sv_sorted[0] {
+        return None;
+    }
     let mut d = Matrix3::identity();
     if (u * vt).determinant() < 0.0 {
         d[(2, 2)] = -1.0;
@@ -145,7 +159,23 @@ mod tests {
         assert!(rmse(&moved, &dst) < 1e-9);
         // Rigid fit of scaled data keeps s = 1.
         assert_eq!(umeyama(&src, &dst, false).expect("fit").scale, 1.0);
-        // Degenerate input.
+        // Degenerate input: too few pairs, a target without spread, collinear points.
         assert!(umeyama(&src[..2], &dst[..2], true).is_none());
+        let one = vec![Point3::new(1.0, 2.0, 3.0); src.len()];
+        assert!(umeyama(&src, &one, true).is_none());
+        assert!(umeyama(&one, &dst, true).is_none());
+        let mut nan = src.clone();
+        nan[3].y = f64::NAN;
+        assert!(umeyama(&nan, &dst, true).is_none());
+        let line: Vec<Point3<f64>> = (0..20)
+            .map(|i| Point3::new(1.0, 2.0, 0.0) + Vector3::new(0.3, -0.4, 0.5) * i as f64)
+            .collect();
+        let line_dst: Vec<Point3<f64>> = line.iter().map(|p| truth.apply(p)).collect();
+        assert!(umeyama(&line, &line_dst, true).is_none());
+        // planar points (a robot at constant height) fix it
+        let plane: Vec<Point3<f64>> = src.iter().map(|p| Point3::new(p.x, p.y, 0.9)).collect();
+        let plane_dst: Vec<Point3<f64>> = plane.iter().map(|p| truth.apply(p)).collect();
+        let est = umeyama(&plane, &plane_dst, true).expect("planar fit");
+        assert!((est.rotation - r).norm() < 1e-9 && (est.scale - 1.7).abs() < 1e-9);
     }
 }

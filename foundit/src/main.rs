@@ -57,6 +57,11 @@ enum Command {
         /// the seed, --frames, --labels and every other setting must be those it was made with.
         #[arg(long)]
         reuse_map: bool,
+        /// Posed input, the paper's setup for its object and task-grounding tables: each frame's
+        /// rendered depth and true pose replace the GFM oracle, so the metrics measure the
+        /// object, place and region layers without the map's drift.
+        #[arg(long)]
+        posed: bool,
     },
     /// Map an input into a map folder; rerunning on the same folder continues where it stopped.
     Map {
@@ -437,6 +442,7 @@ fn main() -> anyhow::Result<()> {
             python,
             frames,
             reuse_map,
+            posed,
         } => {
             let config = match config {
                 Some(p) => Config::load_over(&p, &Config::demo())?,
@@ -465,11 +471,13 @@ fn main() -> anyhow::Result<()> {
                 config,
                 frames,
                 reuse_map,
+                posed,
             };
             let m = run_demo(&opts, &labels, |s| eprintln!("{s}"))?;
             println!(
                 "{}",
                 serde_json::to_string(&serde_json::json!({
+                    "geometry": m.geometry,
                     "objects.strict_recall": m.objects.strict_recall,
                     "objects.weak_recall": m.objects.weak_recall,
                     "objects.iou": m.objects.iou,
@@ -477,8 +485,8 @@ fn main() -> anyhow::Result<()> {
                     "rooms.recall": m.rooms.recall,
                     "paths.valid_fraction": m.paths.valid_fraction,
                     "trajectory.ate_rmse_m": m.trajectory.ate_rmse_m,
-                "agent.s_acc": m.agent.s_acc,
-                "agent.t_acc": m.agent.t_acc,
+                    "agent.s_acc": m.agent.s_acc,
+                    "agent.t_acc": m.agent.t_acc,
                     "wall_s": m.wall_s,
                 }))?
             );

@@ -801,3 +801,50 @@ fn the_demo_map_answers_queries_in_a_new_process() {
     let err = run_err(&demo("0", empty.to_str().unwrap(), &[]));
     assert!(err.contains("there is no map"), "{err}");
 }
+
+/// `demo --posed` maps on the frames' true depth and poses (the paper's setup for its object
+/// table): the map's trajectory is the true one (ATE at rounding level, alignment scale 1) where
+/// the GFM oracle's map drifts, its metrics say which geometry made them, and the map is reused
+/// only by a run that asks for the same geometry.
+#[test]
+fn the_posed_demo_maps_on_the_true_geometry() {
+    let tmp = tempfile::tempdir().unwrap();
+    let metrics = |out: &std::path::Path| -> Value {
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap()
+    };
+    let base = [
+        "demo", "--seed", "0", "--frames", "96", "--labels", "hashing",
+    ];
+    let posed = tmp.path().join("posed");
+    let gfm = tmp.path().join("gfm");
+    let (p, g) = (posed.to_str().unwrap(), gfm.to_str().unwrap());
+    for (out, extra) in [(p, &["--posed"][..]), (g, &[][..])] {
+        let mut args = base.to_vec();
+        args.extend_from_slice(&["--out", out]);
+        args.extend_from_slice(extra);
+        let line = run_json(&args);
+        assert!(line["objects.iou"].is_number(), "{line}");
+    }
+    let (mp, mg) = (metrics(&posed), metrics(&gfm));
+    assert_eq!(mp["geometry"], "posed");
+    assert_eq!(mg["geometry"], "gfm_oracle");
+    let ate = |m: &Value| m["trajectory"]["ate_rmse_m"].as_f64().unwrap();
+    let scale = |m: &Value| m["trajectory"]["alignment_scale"].as_f64().unwrap();
+    assert!(ate(&mp) < 1e-9, "posed ATE {}", ate(&mp));
+    assert!(
+        (scale(&mp) - 1.0).abs() < 1e-9,
+        "posed scale {}",
+        scale(&mp)
+    );
+    // the oracle's drift and per-submap scale: millimetres at least, after alignment
+    assert!(ate(&mg) > 1e-3, "GFM-oracle ATE {}", ate(&mg));
+    assert_eq!(mp["map"]["keyframes"], mg["map"]["keyframes"]);
+    // the map records its geometry: reusing it needs the same choice
+    let mut again = base.to_vec();
+    again.extend_from_slice(&["--out", p, "--reuse-map"]);
+    let err = run_err(&again);
+    assert!(err.contains("it was made by"), "{err}");
+    again.push("--posed");
+    let line = run_json(&again);
+    assert_eq!(line["objects.iou"], mp["objects"]["iou"], "{line}");
+}
