@@ -523,6 +523,13 @@ pub fn map(
     }
     match &spec {
         ModelSpec::Onnx { onnx } => {
+            if onnx.posed && opts.format == InputFormat::Images && opts.live.is_none() {
+                return Err(PipelineError::Input(
+                    "[onnx] posed = true takes each frame's depth and pose: an image folder has \
+                     neither (use tum, replica or --realtime lines with depth and a pose)"
+                        .into(),
+                ));
+            }
             let models = crate::onnx::OnnxMapping::load(onnx)?;
             let mut frames = match &opts.live {
                 Some(live) => live_source(live)?,
@@ -536,7 +543,7 @@ pub fn map(
                 opts,
                 &source,
                 resumed,
-                crate::Anchoring::Projective,
+                crate::source::Models::anchoring(&models),
                 crate::source::Models::dim(&models),
                 None,
             )?;

@@ -18,6 +18,7 @@
 //! vocabulary = "bpe_simple_vocab_16e6.txt.gz"
 //! segmenter = "sam3.onnx"
 //! segmenter_threshold = 0.5
+//! posed = false                                         # true: the dataset's depth and poses
 //! ```
 //!
 //! Relative paths are relative to the folder of the `models.toml`; [`OnnxModelSpec::resolve`]
@@ -31,6 +32,12 @@
 //! SL(4) through their shared overlap frame ([`crate::Anchoring::Projective`]): GFM depth has an
 //! arbitrary scale per batch, which the projective chaining absorbs. Intrinsics follow gfm's
 //! continuous-pixel convention (pixel `(u, v)` centred at `(u + 0.5, v + 0.5)`).
+//!
+//! **Posed RGB-D** (`posed = true`: TUM, Replica, real-time lines with depth and a pose; the
+//! paper's setup for its Clio table): each frame's own depth and pose replace the GFM's, with
+//! [`crate::source::posed_geometry`]'s range confidence, and the map is
+//! [`crate::Anchoring::Posed`]. The GFM runs only to feed the ground head its tokens; without a
+//! head it is not loaded (and `gfm` may be left out), and no pixel is ground.
 //!
 //! **Ground.** With a ground head, the tokens of `ground_layer` (`[S, P, C]` patch tokens, special
 //! tokens prepended when the head's config expects them) give logits at the model's resolution;
@@ -50,7 +57,7 @@ use ground_head::GroundHead;
 use serde::{Deserialize, Serialize};
 
 use crate::pipeline::{Anchoring, PipelineError, Result};
-use crate::source::{FrameGeometry, Models, SourceFrame};
+use crate::source::{FrameGeometry, Models, SourceFrame, posed_geometry};
 
 fn default_providers() -> Vec<String> {
     vec!["cpu".into()]
@@ -78,8 +85,15 @@ pub struct OnnxModelSpec {
     /// Intra-op threads per session (0 = one per core).
     #[serde(default)]
     pub threads: usize,
-    /// The geometric foundation model (`.onnx`, manifest beside it).
-    pub gfm: PathBuf,
+    /// The geometric foundation model (`.onnx`, manifest beside it). Needed unless `posed` without
+    /// a ground head.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gfm: Option<PathBuf>,
+    /// Posed RGB-D (`tum`, `replica`, real-time lines with depth and a pose): each frame's own
+    /// depth and pose replace the GFM's geometry, as in the paper's Clio evaluation, and the map
+    /// is posed ([`Anchoring::Posed`]). The GFM then runs only for the ground head's tokens.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub posed: bool,
     /// `crop` (VGGT's default: width 518, centre crop to a multiple of 14) or `pad`.
     #[serde(default = "default_resize")]
     pub resize: String,
@@ -113,7 +127,9 @@ impl OnnxModelSpec {
         if let Some(l) = self.library.as_mut() {
             abs(l);
         }
-        abs(&mut self.gfm);
+        if let Some(g) = self.gfm.as_mut() {
+            abs(g);
+        }
         if let Some(h) = self.ground_head.as_mut() {
             abs(h);
         }
@@ -128,7 +144,6 @@ impl OnnxModelSpec {
     /// ground head has its layer.
     pub fn check(&self) -> Result<()> {
         let mut files = vec![
-            ("gfm", &self.gfm),
             ("image_encoder", &self.image_encoder),
             ("text_encoder", &self.text_encoder),
             ("vocabulary", &self.vocabulary),
@@ -136,6 +151,9 @@ impl OnnxModelSpec {
         ];
         if let Some(h) = &self.ground_head {
             files.push(("ground_head", h));
+        }
+        if let Some(g) = &self.gfm {
+            files.push(("gfm", g));
         }
         if let Some(l) = &self.library {
             files.push(("library", l));
@@ -153,6 +171,13 @@ impl OnnxModelSpec {
                 "[onnx] ground_head and ground_layer go together".into(),
             ));
         }
+        if self.gfm.is_none() && self.needs_gfm() {
+            return Err(PipelineError::Input(if self.posed {
+                "[onnx] gfm is missing: the ground head runs on its tokens".into()
+            } else {
+                "[onnx] gfm is missing: it gives the geometry unless posed = true".into()
+            }));
+        }
         if !(0.0..=1.0).contains(&self.segmenter_threshold) {
             return Err(PipelineError::Input(format!(
                 "[onnx] segmenter_threshold = {} is not in [0, 1]",
@@ -162,6 +187,11 @@ impl OnnxModelSpec {
         self.resize_mode()?;
         self.runtime_config()?;
         Ok(())
+    }
+
+    /// Whether mapping runs the GFM: for the geometry, or (posed) for the ground head's tokens.
+    pub fn needs_gfm(&self) -> bool {
+        !self.posed || self.ground_head.is_some()
     }
 
     fn resize_mode(&self) -> Result<ResizeMode> {
@@ -221,16 +251,22 @@ impl OnnxModelSpec {
 
 /// The mapping half of an ONNX model set: GFM, ground head and image encoder.
 pub struct OnnxMapping {
-    gfm: GeometricModel,
+    /// `None` when posed without a ground head.
+    gfm: Option<GeometricModel>,
     head: Option<(GroundHead, usize)>,
     image: ClipImageEncoder,
     resize: ResizeMode,
+    posed: bool,
 }
 
 impl std::fmt::Debug for OnnxMapping {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("OnnxMapping")
-            .field("gfm", &self.gfm.model().manifest().name)
+            .field(
+                "gfm",
+                &self.gfm.as_ref().map(|g| &g.model().manifest().name),
+            )
+            .field("posed", &self.posed)
             .field("ground_layer", &self.head.as_ref().map(|h| h.1))
             .field("dim", &self.image.dim())
             .finish()
@@ -241,15 +277,18 @@ impl OnnxMapping {
     /// Loads and validates the models (typed errors naming a missing file, input or output).
     pub fn load(spec: &OnnxModelSpec) -> Result<Self> {
         let rt = spec.runtime()?;
-        let gfm = GeometricModel::new(
-            rt.load(&spec.gfm)?,
-            GfmConfig {
-                resize_mode: spec.resize_mode()?,
-                map_to_original: true,
-            },
-        )?;
-        let head = match (&spec.ground_head, spec.ground_layer) {
-            (Some(p), Some(layer)) => {
+        let gfm = match &spec.gfm {
+            Some(path) if spec.needs_gfm() => Some(GeometricModel::new(
+                rt.load(path)?,
+                GfmConfig {
+                    resize_mode: spec.resize_mode()?,
+                    map_to_original: true,
+                },
+            )?),
+            _ => None,
+        };
+        let head = match (&spec.ground_head, spec.ground_layer, &gfm) {
+            (Some(p), Some(layer), Some(gfm)) => {
                 let h = GroundHead::load(p)?;
                 if layer >= gfm.layer_count() {
                     return Err(PipelineError::Input(format!(
@@ -267,12 +306,16 @@ impl OnnxMapping {
             head,
             image,
             resize: spec.resize_mode()?,
+            posed: spec.posed,
         })
     }
 
     /// Checks, before mapping starts, that images of `width x height` fit the models: the GFM's
     /// input size for them (width 518, height a multiple of 14) is the ground head's.
     pub fn check_image_size(&self, width: usize, height: usize) -> Result<()> {
+        if self.gfm.is_none() {
+            return Ok(());
+        }
         let t = gfm::geometric::frame_transform(
             width,
             height,
@@ -372,7 +415,11 @@ impl Models for OnnxMapping {
     }
 
     fn anchoring(&self) -> Anchoring {
-        Anchoring::Projective
+        if self.posed {
+            Anchoring::Posed
+        } else {
+            Anchoring::Projective
+        }
     }
 
     fn geometry(&self, frames: &[SourceFrame], _submap: usize) -> Result<Vec<FrameGeometry>> {
@@ -389,12 +436,19 @@ impl Models for OnnxMapping {
                 f.index, f.rgb.width, f.rgb.height
             )));
         }
+        let Some(gfm) = &self.gfm else {
+            // posed without a ground head: the frames' own geometry, no ground
+            return frames
+                .iter()
+                .map(|f| posed_geometry(f, vec![false; (w * h) as usize]))
+                .collect();
+        };
         let images = frames
             .iter()
             .map(|f| gfm_image(&f.rgb))
             .collect::<Result<Vec<_>>>()?;
         let layers: Vec<usize> = self.head.iter().map(|h| h.1).collect();
-        let out = self.gfm.infer(&images, &layers)?;
+        let out = gfm.infer(&images, &layers)?;
         if out.frames.len() != frames.len() {
             return Err(PipelineError::Input(format!(
                 "the GFM returned {} frames for {}",
@@ -403,6 +457,14 @@ impl Models for OnnxMapping {
             )));
         }
         let ground = self.ground(&out, w as usize, h as usize)?;
+        if self.posed {
+            // the GFM ran for the ground head's tokens; depth and poses are the frames' own
+            return frames
+                .iter()
+                .zip(ground)
+                .map(|(f, g)| posed_geometry(f, g))
+                .collect();
+        }
         out.frames
             .into_iter()
             .zip(ground)

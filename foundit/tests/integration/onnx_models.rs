@@ -333,6 +333,141 @@ fn bad_onnx_model_sets_are_errors_that_name_the_problem() {
     std::fs::write(&bad, text.replace("ground_layer = 1\n", "")).unwrap();
     let e = run_err(&map_args(images_s, bad.to_str().unwrap(), out_s, &[]));
     assert!(e.contains("ground_layer"), "{e}");
+    // No GFM: refused unless posed without a ground head; posed needs depth and poses, which an
+    // image folder does not have.
+    let no_gfm = text.replace("gfm = \"floor_gfm.onnx\"\n", "");
+    let bad = dir.join("nogfm.toml");
+    std::fs::write(&bad, &no_gfm).unwrap();
+    let e = run_err(&map_args(images_s, bad.to_str().unwrap(), out_s, &[]));
+    assert!(e.contains("gfm is missing") && e.contains("posed"), "{e}");
+    std::fs::write(&bad, format!("{no_gfm}posed = true\n")).unwrap();
+    let e = run_err(&map_args(images_s, bad.to_str().unwrap(), out_s, &[]));
+    assert!(
+        e.contains("gfm is missing") && e.contains("ground head"),
+        "{e}"
+    );
+    let bad = dir.join("posed.toml");
+    std::fs::write(&bad, format!("{text}posed = true\n")).unwrap();
+    let e = run_err(&map_args(images_s, bad.to_str().unwrap(), out_s, &[]));
+    assert!(
+        e.contains("posed = true") && e.contains("image folder"),
+        "{e}"
+    );
     // None of the failures left a map behind that would block a correct run.
     assert!(!out.join("map.json").exists());
+}
+
+/// `posed = true` (the paper's setup for its Clio table): a TUM sequence, the simulator's renders
+/// with their 16-bit depth and true poses, maps with the same model set on its own geometry. The
+/// keyframes sit at the ground-truth poses and keep the sequence's depth (not the tiny GFM's
+/// constant frame), the ground head's rows of true floor make places on the world's floor
+/// (z = 0), and the segmenter's floor mask gives a flat box there. Without a GFM and a head the
+/// same sequence maps the objects alone (no places).
+#[test]
+fn a_tum_sequence_maps_posed_with_an_onnx_model_set() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (models, _) = model_set(tmp.path());
+    let seq = image_folder(tmp.path()).parent().unwrap().to_path_buf();
+    let text = std::fs::read_to_string(&models).unwrap();
+    let dir = models.parent().unwrap();
+    let posed = dir.join("posed.toml");
+    std::fs::write(&posed, format!("{text}posed = true\n")).unwrap();
+    let seq_s = seq.to_str().unwrap();
+    let map = tmp.path().join("map");
+    let map_s = map.to_str().unwrap();
+    let tum_args = |models: &Path, out: &str| -> Vec<String> {
+        ["map", "--format", "tum", "--input", seq_s, "--models"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain([models.display().to_string(), "--out".into(), out.into()])
+            .collect()
+    };
+    let args = tum_args(&posed, map_s);
+    let r = run_json(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    eprintln!("posed map: {r}");
+    assert_eq!(r["finished"], true);
+    assert!(r["places"].as_u64().unwrap() > 0, "{r}");
+
+    let truth = foundit::dataset::read_tum_trajectory(&seq.join("groundtruth.txt")).unwrap();
+    let depth_files: Vec<String> = std::fs::read_to_string(seq.join("depth.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| l.split_whitespace().nth(1).unwrap().to_string())
+        .collect();
+    let check_poses = |mapper: &foundit::Mapper| {
+        assert_eq!(mapper.anchoring(), foundit::Anchoring::Posed);
+        assert!(mapper.keyframes().len() > 16);
+        for k in mapper.keyframes() {
+            let want = truth[k.frame_index].1.to_homogeneous();
+            let got = mapper.world_from_camera(k);
+            assert!(
+                (got - want).abs().max() < 1e-6,
+                "keyframe {}: {got} vs {want}",
+                k.frame_index
+            );
+        }
+    };
+    let mapper = foundit::Mapper::open_read_only(&map).unwrap();
+    check_poses(&mapper);
+    // Depth: the sequence's 16-bit PNG (5000 units per metre), not the GFM's floor-and-wall.
+    let store = mapper.memory().store();
+    let valid = |d: f32| d.is_finite() && d > 0.0;
+    for k in mapper.keyframes().iter().step_by(7) {
+        let got = store.load_depth(k.memory_id).unwrap();
+        let (_, _, want) =
+            foundit::dataset::read_depth(&seq.join(&depth_files[k.frame_index]), 5000.0).unwrap();
+        assert_eq!(got.data.len(), want.len());
+        for (a, b) in got.data.iter().zip(&want) {
+            assert!(
+                a == b || (!valid(*a) && !valid(*b)),
+                "keyframe {}: depth {a} vs {b}",
+                k.frame_index
+            );
+        }
+    }
+    // Places on the world's floor: the head marks the lower patch rows, which see the floor in
+    // most frames and the seats of furniture in some. Three quarters of the places lie on the
+    // floor plane (z = 0 within 5 mm; measured 47 of 59), the rest above it, none below.
+    let places: Vec<_> = mapper.places().places().cloned().collect();
+    let on_floor = places.iter().filter(|p| p.centre.z.abs() < 0.005).count();
+    assert!(
+        on_floor * 4 >= places.len() * 3,
+        "{on_floor} of {} places on the floor",
+        places.len()
+    );
+    assert!(
+        places.iter().all(|p| p.centre.z > -0.005),
+        "a place below the floor"
+    );
+    // The segmenter's lower-quarter mask sees the floor (and the foot of furniture in some
+    // frames): on the sequence's depth and poses each box's centre is between the floor and 1 m
+    // (the stored poses and depth were checked exactly above; the box fit is the memory's).
+    let q = run_json(&["query", map_s, "floor tile"]);
+    assert_eq!(q["status"], "found", "{q}");
+    for inst in q["instances"].as_array().unwrap() {
+        let z = inst["box"]["center"][2].as_f64().unwrap();
+        assert!((0.0..1.0).contains(&z), "box centre at z = {z}: {inst}");
+    }
+
+    // No GFM, no head: the objects alone, at the same poses.
+    let bare = dir.join("bare.toml");
+    std::fs::write(
+        &bare,
+        format!(
+            "{}posed = true\n",
+            text.replace("gfm = \"floor_gfm.onnx\"\n", "")
+                .replace("ground_head = \"head.safetensors\"\n", "")
+                .replace("ground_layer = 1\n", "")
+        ),
+    )
+    .unwrap();
+    let map2 = tmp.path().join("bare-map");
+    let args = tum_args(&bare, map2.to_str().unwrap());
+    let r = run_json(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(r["finished"], true);
+    assert_eq!(r["places"], 0, "{r}");
+    let bare_map = foundit::Mapper::open_read_only(&map2).unwrap();
+    check_poses(&bare_map);
+    assert_eq!(bare_map.keyframes().len(), mapper.keyframes().len());
 }
