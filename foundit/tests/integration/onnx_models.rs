@@ -450,6 +450,42 @@ fn a_tum_sequence_maps_posed_with_an_onnx_model_set() {
         assert!((0.0..1.0).contains(&z), "box centre at z = {z}: {inst}");
     }
 
+    // Real time (a robot with depth and odometry): the same frames as lines `RGB DEPTH POSE` of
+    // a finished list map posed at the same poses.
+    let gt_lines: Vec<String> = std::fs::read_to_string(seq.join("groundtruth.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| l.split_whitespace().skip(1).collect::<Vec<_>>().join(" "))
+        .collect();
+    let list = seq.join("live.txt");
+    let mut lines: Vec<String> = gt_lines
+        .iter()
+        .enumerate()
+        .map(|(i, pose)| format!("rgb/{i:06}.png {} {pose}", depth_files[i]))
+        .collect();
+    lines.push("END".into());
+    std::fs::write(&list, lines.join("\n") + "\n").unwrap();
+    let live = tmp.path().join("live-map");
+    let paths =
+        [&list, &seq.join("intrinsics.json"), &posed, &live].map(|p| p.display().to_string());
+    let r = run_json(&[
+        "map",
+        "--realtime",
+        "--input",
+        &paths[0],
+        "--intrinsics",
+        &paths[1],
+        "--models",
+        &paths[2],
+        "--out",
+        &paths[3],
+    ]);
+    assert_eq!(r["finished"], true, "{r}");
+    let live_map = foundit::Mapper::open_read_only(&live).unwrap();
+    check_poses(&live_map);
+    assert_eq!(live_map.keyframes().len(), mapper.keyframes().len());
+
     // No GFM, no head: the objects alone, at the same poses.
     let bare = dir.join("bare.toml");
     std::fs::write(
