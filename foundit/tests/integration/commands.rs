@@ -244,15 +244,22 @@ fn map_resumes_after_interruptions_and_commands_answer_from_the_folder() {
         cached.contains(&"sofa") && !cached.contains(&""),
         "{cached:?}"
     );
-    // a truncated map file or places file: an error that names the file; the map opens again
-    // once the file is whole
+    // a truncated map file or places file, cut at a third, a half and two thirds: an error that
+    // names the file and the position; the map opens again once the file is whole
     let places_file = map_file(&full)["places_file"].as_str().unwrap().to_owned();
     for name in ["map.json", places_file.as_str()] {
         let path = full.join(name);
         let whole = std::fs::read(&path).unwrap();
-        std::fs::write(&path, &whole[..whole.len() / 2]).unwrap();
-        let bad = run_err(&["region", m, "living room"]);
-        assert!(bad.contains(name) && bad.contains("EOF"), "{name}: {bad}");
+        for cut in [whole.len() / 3, whole.len() / 2, whole.len() * 2 / 3] {
+            std::fs::write(&path, &whole[..cut]).unwrap();
+            let bad = run_err(&["region", m, "living room"]);
+            // (the parser's message depends on where the cut falls: "EOF while parsing ..." or,
+            // inside a map key written as a quoted number, "expected `\"`")
+            assert!(
+                bad.contains(name) && bad.contains(" column "),
+                "{name} cut at {cut}: {bad}"
+            );
+        }
         std::fs::write(&path, &whole).unwrap();
     }
     assert_eq!(run_json(&["region", m, "living room"]), r);
