@@ -243,13 +243,7 @@ where
         };
     }
     let wadj = WeightedAdjacency::from_edges(adj.present.clone(), &edges, vec![0.0; n]);
-    if !(params.resolution.is_finite() && params.resolution >= 0.0) {
-        return Err(RegionsError::InvalidParameter {
-            name: "resolution",
-            value: params.resolution,
-            why: "must be finite and >= 0",
-        });
-    }
+    crate::error::check_non_negative("resolution", params.resolution)?;
     let communities = louvain_adj(&wadj, params.resolution, params.seed);
     // Step 5.
     let ncomm = present
@@ -553,13 +547,7 @@ pub fn join_visible_rooms(
     max_gap: f64,
     mut sees: impl FnMut(usize, usize) -> bool,
 ) -> Result<usize, RegionsError> {
-    if !(max_gap.is_finite() && max_gap > 0.0) {
-        return Err(RegionsError::InvalidParameter {
-            name: "max_gap",
-            value: max_gap,
-            why: "must be finite and > 0",
-        });
-    }
+    crate::error::check_positive("max_gap", max_gap)?;
     let needed = place_bound(partition);
     for (what, got) in [
         ("positions", positions.len()),

@@ -60,6 +60,32 @@ pub enum RegionsError {
     NoEdgeWeight,
 }
 
+/// `Ok` when `value` is finite and `>= 0`, else [`RegionsError::InvalidParameter`] naming it.
+pub(crate) fn check_non_negative(name: &'static str, value: f64) -> Result<(), RegionsError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(RegionsError::InvalidParameter {
+            name,
+            value,
+            why: "must be finite and >= 0",
+        })
+    }
+}
+
+/// `Ok` when `value` is finite and `> 0`, else [`RegionsError::InvalidParameter`] naming it.
+pub(crate) fn check_positive(name: &'static str, value: f64) -> Result<(), RegionsError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(RegionsError::InvalidParameter {
+            name,
+            value,
+            why: "must be finite and > 0",
+        })
+    }
+}
+
 /// Check that every value of `values` is finite.
 pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), RegionsError> {
     match values.iter().position(|v| !v.is_finite()) {

@@ -155,21 +155,8 @@ impl GmmParams {
     /// # Errors
     /// [`RegionsError::InvalidParameter`].
     pub fn validate(&self) -> Result<(), RegionsError> {
-        if !(self.tol.is_finite() && self.tol >= 0.0) {
-            return Err(RegionsError::InvalidParameter {
-                name: "tol",
-                value: self.tol,
-                why: "must be finite and >= 0",
-            });
-        }
-        if !(self.reg_covar.is_finite() && self.reg_covar > 0.0) {
-            return Err(RegionsError::InvalidParameter {
-                name: "reg_covar",
-                value: self.reg_covar,
-                why: "must be finite and > 0",
-            });
-        }
-        Ok(())
+        crate::error::check_non_negative("tol", self.tol)?;
+        crate::error::check_positive("reg_covar", self.reg_covar)
     }
 }
 

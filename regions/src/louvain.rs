@@ -84,15 +84,7 @@ where
 }
 
 fn check_resolution(resolution: f64) -> Result<(), RegionsError> {
-    if resolution.is_finite() && resolution >= 0.0 {
-        Ok(())
-    } else {
-        Err(RegionsError::InvalidParameter {
-            name: "resolution",
-            value: resolution,
-            why: "must be finite and >= 0",
-        })
-    }
+    crate::error::check_non_negative("resolution", resolution)
 }
 
 pub(crate) fn modularity_adj(

@@ -201,13 +201,7 @@ pub fn fill_floor(
     floor: &[[f64; 3]],
     max_dist: f64,
 ) -> Result<Vec<Vec<[f64; 3]>>, RegionsError> {
-    if !(max_dist.is_finite() && max_dist > 0.0) {
-        return Err(RegionsError::InvalidParameter {
-            name: "max_dist",
-            value: max_dist,
-            why: "must be finite and > 0",
-        });
-    }
+    crate::error::check_positive("max_dist", max_dist)?;
     let mut grid: HashMap<(i64, i64), Vec<RoomCentre>> = HashMap::new();
     let cell = |x: f64, y: f64| ((x / max_dist).floor() as i64, (y / max_dist).floor() as i64);
     for (r, room) in rooms.iter().enumerate() {

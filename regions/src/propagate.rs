@@ -59,20 +59,10 @@ impl PropagationParams {
     /// # Errors
     /// [`RegionsError::InvalidParameter`].
     pub fn validate(&self) -> Result<(), RegionsError> {
-        if !(self.tol.is_finite() && self.tol >= 0.0) {
-            return Err(RegionsError::InvalidParameter {
-                name: "tol",
-                value: self.tol,
-                why: "must be finite and >= 0",
-            });
-        }
+        crate::error::check_non_negative("tol", self.tol)?;
         match self.lambda {
-            Some(l) if !(l.is_finite() && l >= 0.0) => Err(RegionsError::InvalidParameter {
-                name: "lambda",
-                value: l,
-                why: "must be finite and >= 0",
-            }),
-            _ => Ok(()),
+            Some(l) => crate::error::check_non_negative("lambda", l),
+            None => Ok(()),
         }
     }
 }
