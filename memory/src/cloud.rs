@@ -88,45 +88,15 @@ impl CloudParams {
     /// # Errors
     /// [`MemoryError::Invalid`] naming the first setting out of range.
     pub fn validate(&self) -> Result<()> {
-        let unit = |v: f64| (0.0..=1.0).contains(&v);
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        let checks: [(&str, f64, bool, &str); 6] = [
-            (
-                "erode_min_keep",
-                self.erode_min_keep,
-                unit(self.erode_min_keep),
-                "in [0, 1]",
-            ),
-            (
-                "sor_std_ratio",
-                self.sor_std_ratio,
-                positive(self.sor_std_ratio),
-                "finite and > 0",
-            ),
-            (
-                "sor_keep_factor",
-                self.sor_keep_factor,
-                positive(self.sor_keep_factor),
-                "finite and > 0",
-            ),
-            (
-                "cluster_voxel_factor",
-                self.cluster_voxel_factor,
-                positive(self.cluster_voxel_factor),
-                "finite and > 0",
-            ),
-            (
-                "min_cluster_fraction",
-                self.min_cluster_fraction,
-                unit(self.min_cluster_fraction),
-                "in [0, 1]",
-            ),
-            (
-                "depth_edge_tolerance",
-                self.depth_edge_tolerance,
-                self.depth_edge_tolerance.is_finite() && self.depth_edge_tolerance >= 0.0,
-                "finite and >= 0",
-            ),
+        use crate::error::{NON_NEGATIVE, POSITIVE, UNIT};
+        #[rustfmt::skip]
+        let checks = [
+            ("erode_min_keep", self.erode_min_keep, UNIT),
+            ("sor_std_ratio", self.sor_std_ratio, POSITIVE),
+            ("sor_keep_factor", self.sor_keep_factor, POSITIVE),
+            ("cluster_voxel_factor", self.cluster_voxel_factor, POSITIVE),
+            ("min_cluster_fraction", self.min_cluster_fraction, UNIT),
+            ("depth_edge_tolerance", self.depth_edge_tolerance, NON_NEGATIVE),
         ];
         crate::error::check_ranges("cloud params", &checks)
     }

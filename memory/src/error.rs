@@ -124,13 +124,32 @@ pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) ->
     move |source| MemoryError::Io { path, source }
 }
 
-/// The first of `checks` (`(name, value, ok, the valid range in words)`) that is not `ok`, as
+/// A setting's valid range: its test, and the range in words.
+#[derive(Clone, Copy)]
+pub(crate) struct Range(fn(f64) -> bool, &'static str);
+
+/// In `[0, 1]`.
+pub(crate) const UNIT: Range = Range(|v| (0.0..=1.0).contains(&v), "in [0, 1]");
+/// Finite and `> 0`.
+pub(crate) const POSITIVE: Range = Range(|v| v.is_finite() && v > 0.0, "finite and > 0");
+/// Finite and `>= 0`.
+pub(crate) const NON_NEGATIVE: Range = Range(|v| v.is_finite() && v >= 0.0, "finite and >= 0");
+/// Finite.
+pub(crate) const FINITE: Range = Range(f64::is_finite, "finite");
+/// Finite and `<= 1` (a score ratio).
+pub(crate) const RATIO: Range = Range(|v| v.is_finite() && v <= 1.0, "finite and <= 1");
+/// An angle in degrees, in `[0, 180]`.
+pub(crate) const ANGLE: Range = Range(|v| (0.0..=180.0).contains(&v), "in [0, 180]");
+/// In `[0, 0.5)` (a border margin, as a fraction of the image).
+pub(crate) const MARGIN: Range = Range(|v| (0.0..0.5).contains(&v), "in [0, 0.5)");
+
+/// The first of `checks` (`(name, value, range)`) whose value is out of its range, as
 /// [`MemoryError::Invalid`] of `what`.
-pub(crate) fn check_ranges(what: &'static str, checks: &[(&str, f64, bool, &str)]) -> Result<()> {
-    match checks.iter().find(|c| !c.2) {
-        Some((name, value, _, range)) => Err(MemoryError::Invalid {
+pub(crate) fn check_ranges(what: &'static str, checks: &[(&str, f64, Range)]) -> Result<()> {
+    match checks.iter().find(|(_, v, range)| !(range.0)(*v)) {
+        Some((name, value, range)) => Err(MemoryError::Invalid {
             what,
-            message: format!("{name} must be {range}, got {value}"),
+            message: format!("{name} must be {}, got {value}", range.1),
         }),
         None => Ok(()),
     }

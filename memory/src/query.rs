@@ -197,100 +197,25 @@ impl QueryConfig {
     /// # Errors
     /// [`MemoryError::Invalid`] naming the first setting out of range.
     pub fn validate(&self) -> Result<()> {
-        let unit = |v: f64| (0.0..=1.0).contains(&v);
-        let non_negative = |v: f64| v.is_finite() && v >= 0.0;
-        let angle = |v: f64| (0.0..=180.0).contains(&v);
-        let checks: [(&str, f64, bool, &str); 15] = [
-            (
-                "mask_score_threshold",
-                f64::from(self.mask_score_threshold),
-                self.mask_score_threshold.is_finite(),
-                "finite",
-            ),
-            (
-                "min_score_ratio",
-                f64::from(self.min_score_ratio),
-                self.min_score_ratio.is_finite() && self.min_score_ratio <= 1.0,
-                "finite and <= 1",
-            ),
-            (
-                "found_score_ratio",
-                f64::from(self.found_score_ratio),
-                self.found_score_ratio.is_finite() && self.found_score_ratio <= 1.0,
-                "finite and <= 1",
-            ),
-            (
-                "min_extent_m",
-                self.min_extent_m,
-                non_negative(self.min_extent_m),
-                "finite and >= 0",
-            ),
-            (
-                "depth_noise",
-                self.depth_noise,
-                non_negative(self.depth_noise),
-                "finite and >= 0",
-            ),
-            (
-                "fuse_overlap",
-                self.fuse_overlap,
-                unit(self.fuse_overlap),
-                "in [0, 1]",
-            ),
-            (
-                "fuse_mask_agreement",
-                self.fuse_mask_agreement,
-                unit(self.fuse_mask_agreement),
-                "in [0, 1]",
-            ),
-            (
-                "occlusion_tolerance",
-                self.occlusion_tolerance,
-                non_negative(self.occlusion_tolerance),
-                "finite and >= 0",
-            ),
-            (
-                "empty_view_radius_m",
-                self.empty_view_radius_m,
-                non_negative(self.empty_view_radius_m),
-                "finite and >= 0",
-            ),
-            (
-                "empty_view_angle_deg",
-                self.empty_view_angle_deg,
-                angle(self.empty_view_angle_deg),
-                "in [0, 180]",
-            ),
-            (
-                "revisit_angle_deg",
-                self.revisit_angle_deg,
-                angle(self.revisit_angle_deg),
-                "in [0, 180]",
-            ),
-            (
-                "truncated_margin",
-                self.truncated_margin,
-                (0.0..0.5).contains(&self.truncated_margin),
-                "in [0, 0.5)",
-            ),
-            (
-                "novel_surface_fraction",
-                self.novel_surface_fraction,
-                non_negative(self.novel_surface_fraction),
-                "finite and >= 0",
-            ),
-            (
-                "novel_surface_radius_m",
-                self.novel_surface_radius_m,
-                non_negative(self.novel_surface_radius_m),
-                "finite and >= 0",
-            ),
-            (
-                "up (norm)",
-                self.up.norm(),
-                self.up.iter().all(|c| c.is_finite()) && self.up.norm() > 0.0,
-                "finite and > 0",
-            ),
+        use crate::error::{ANGLE, FINITE, MARGIN, NON_NEGATIVE, POSITIVE, RATIO, UNIT};
+        #[rustfmt::skip]
+        let checks = [
+            ("mask_score_threshold", f64::from(self.mask_score_threshold), FINITE),
+            ("min_score_ratio", f64::from(self.min_score_ratio), RATIO),
+            ("found_score_ratio", f64::from(self.found_score_ratio), RATIO),
+            ("min_extent_m", self.min_extent_m, NON_NEGATIVE),
+            ("depth_noise", self.depth_noise, NON_NEGATIVE),
+            ("fuse_overlap", self.fuse_overlap, UNIT),
+            ("fuse_mask_agreement", self.fuse_mask_agreement, UNIT),
+            ("occlusion_tolerance", self.occlusion_tolerance, NON_NEGATIVE),
+            ("empty_view_radius_m", self.empty_view_radius_m, NON_NEGATIVE),
+            ("empty_view_angle_deg", self.empty_view_angle_deg, ANGLE),
+            ("revisit_angle_deg", self.revisit_angle_deg, ANGLE),
+            ("truncated_margin", self.truncated_margin, MARGIN),
+            ("novel_surface_fraction", self.novel_surface_fraction, NON_NEGATIVE),
+            ("novel_surface_radius_m", self.novel_surface_radius_m, NON_NEGATIVE),
+            // a non-finite component makes the norm non-finite
+            ("up (norm)", self.up.norm(), POSITIVE),
         ];
         crate::error::check_ranges("query config", &checks)?;
         self.cloud.validate()
