@@ -71,6 +71,9 @@ pub enum PipelineError {
     /// A dataset could not be read.
     #[error(transparent)]
     Dataset(#[from] crate::dataset::DatasetError),
+    /// A configuration was refused ([`Config::validate`]).
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
     /// Another live process is writing the map (see [`Mapper::open_read_only`]).
     #[error(
         "{path} is being mapped by process {pid}; open it read-only (queries do), or remove the lock file if no such process runs"
@@ -1022,9 +1025,7 @@ impl Mapper {
     /// of `dim`. The empty state is saved at once, so the folder is a map from the start. A
     /// configuration with a setting out of range ([`Config::validate`]) is refused.
     pub fn create(config: Config, anchoring: Anchoring, dir: &Path, dim: usize) -> Result<Self> {
-        config
-            .validate()
-            .map_err(|e| PipelineError::Input(e.to_string()))?;
+        config.validate()?;
         if dir.join(MAP_FILE).exists() {
             return Err(PipelineError::Input(format!(
                 "{} already holds a map (open it, or choose another folder)",

@@ -235,3 +235,24 @@ fn sim_tasks_have_unique_existing_targets() {
     agent::sg3d::write_sg3d(&path, &tasks).unwrap();
     assert_eq!(agent::read_sg3d(&path).unwrap(), tasks);
 }
+
+/// A configuration built in code with a setting out of range is refused by `Mapper::create` as a
+/// typed configuration error naming the setting, and no map folder is left behind.
+#[test]
+fn a_map_is_not_made_with_a_setting_out_of_range() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("map");
+    let mut config = Config::default();
+    config.submap.keyframes = 0;
+    match Mapper::create(config, Anchoring::Posed, &out, 8) {
+        Err(foundit::PipelineError::Config(foundit::config::ConfigError::Invalid {
+            key, ..
+        })) => {
+            assert_eq!(key, "submap.keyframes");
+        }
+        Err(e) => panic!("expected a configuration error, got {e:?}"),
+        Ok(_) => panic!("a map was made with submap.keyframes = 0"),
+    }
+    assert!(!out.join("map.json").exists());
+    Mapper::create(Config::default(), Anchoring::Posed, &out, 8).expect("valid settings");
+}
